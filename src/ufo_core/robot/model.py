@@ -113,6 +113,10 @@ class RobotModel:
             raise ConfigError(f"unknown body '{name}'; bodies: {self.body_names}") from None
 
     @cached_property
+    def free_joint_id(self) -> int:
+        return next(j for j in range(self.model.njnt) if self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE)
+
+    @cached_property
     def joint_ids(self) -> np.ndarray:
         m = self.model
         return np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j.name) for j in self.spec.joints])

@@ -1,0 +1,104 @@
+"""Content-addressed cache of imported motion files.
+
+The key hashes everything the cached arrays depend on: the file's bytes, the reader, the fps override,
+the robot spec and its MJCF, the control rate and the cache format version. An entry is one uncompressed
+NPZ written to a temporary name and renamed into place, so a failed or interrupted import never leaves a
+partial entry, and a changed input can never hit a stale one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ufo_core import formats
+from ufo_core.motion.clip import MotionClip
+from ufo_core.motion.kinematics import BodyTrajectory
+from ufo_core.motion.validate import ClipReport
+from ufo_core.robot.model import RobotModel
+
+
+@dataclass(frozen=True)
+class ImportedClip:
+    """A clip at the control rate with its forward kinematics and what validation measured on the original."""
+
+    clip: MotionClip
+    bodies: BodyTrajectory
+    report: ClipReport
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("UFO_CACHE_DIR", Path.home() / ".cache" / "ufo")) / "motion"
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def robot_fingerprint(robot: RobotModel) -> str:
+    digest = hashlib.sha256(robot.spec.model_dump_json().encode())
+    digest.update(robot.mjcf_path.read_bytes())
+    return digest.hexdigest()
+
+
+def cache_key(file_digest: str, reader: str, fps: float | None, robot_digest: str, control_hz: float) -> str:
+    parts = [f"v{formats.FORMAT_VERSIONS['motion-cache']}", file_digest, reader, repr(fps), robot_digest,
+             repr(float(control_hz))]
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()
+
+
+class MotionCache:
+    def __init__(self, root: Path | None = None):
+        self.root = Path(root) if root is not None else default_cache_dir()
+
+    def path(self, key: str) -> Path:
+        return self.root / key[:2] / f"{key}.npz"
+
+    def load(self, key: str) -> list[ImportedClip] | None:
+        path = self.path(key)
+        if not path.is_file():
+            return None
+        with np.load(path, allow_pickle=False) as npz:
+            header = json.loads(bytes(npz["header"]).decode())
+            formats.check("motion-cache", header, path)
+            out = []
+            for i, meta in enumerate(header["clips"]):
+                clip = MotionClip(name=meta["name"], source=meta["source"], fps=meta["fps"],
+                                  root_pos=npz[f"{i}/root_pos"], root_quat=npz[f"{i}/root_quat"],
+                                  joint_pos=npz[f"{i}/joint_pos"], synthetic=meta["synthetic"])
+                bodies = BodyTrajectory(pos=npz[f"{i}/body_pos"], quat=npz[f"{i}/body_quat"],
+                                        lowest_foot_z=npz[f"{i}/lowest_foot_z"])
+                out.append(ImportedClip(clip=clip, bodies=bodies, report=ClipReport(**meta["report"])))
+            return out
+
+    def store(self, key: str, clips: list[ImportedClip]) -> Path:
+        path = self.path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        header = {**formats.stamp("motion-cache"),
+                  "clips": [{"name": c.clip.name, "source": c.clip.source, "fps": c.clip.fps,
+                             "synthetic": c.clip.synthetic, "report": asdict(c.report)} for c in clips]}
+        arrays: dict[str, np.ndarray] = {"header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)}
+        for i, c in enumerate(clips):
+            arrays.update({f"{i}/root_pos": c.clip.root_pos, f"{i}/root_quat": c.clip.root_quat,
+                           f"{i}/joint_pos": c.clip.joint_pos,
+                           # body poses are derived data for observations: float32 halves the entry
+                           f"{i}/body_pos": c.bodies.pos.astype(np.float32),
+                           f"{i}/body_quat": c.bodies.quat.astype(np.float32),
+                           f"{i}/lowest_foot_z": c.bodies.lowest_foot_z})
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with tmp.open("wb") as fh:
+                np.savez(fh, **arrays)
+            tmp.replace(path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        return path

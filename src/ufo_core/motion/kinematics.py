@@ -1,0 +1,108 @@
+"""Forward kinematics of motion clips on a robot model (MuJoCo `mj_kinematics`, frame by frame).
+
+Gives world positions and orientations of every body (model bodies, then extended bodies), and the lowest
+point of the feet's collision geometry, which tells whether a clip's feet touch the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ufo_core import rotations
+from ufo_core.motion.clip import MotionClip
+from ufo_core.robot.model import RobotModel
+
+
+@dataclass(frozen=True)
+class BodyTrajectory:
+    """Per-frame world poses of `RobotModel.body_names`: pos (T, B, 3), quat (T, B, 4) w, x, y, z, and the
+    lowest point of the feet's collision geometry (T,)."""
+
+    pos: np.ndarray
+    quat: np.ndarray
+    lowest_foot_z: np.ndarray
+
+
+def clip_qpos(robot: RobotModel, clip: MotionClip) -> np.ndarray:
+    """(T, nq) generalised positions: free root from the clip, control joints in place, others at qpos0."""
+    qpos = np.tile(robot.model.qpos0, (clip.num_frames, 1))
+    free_adr = robot.model.jnt_qposadr[robot.free_joint_id]
+    qpos[:, free_adr:free_adr + 3] = clip.root_pos
+    qpos[:, free_adr + 3:free_adr + 7] = clip.root_quat
+    qpos[:, robot.qpos_addr] = clip.joint_pos
+    return qpos
+
+
+def forward_kinematics(robot: RobotModel, clip: MotionClip) -> BodyTrajectory:
+    """Body poses for every frame of a clip (≈50 k frames/s for G1 on one core; threads did not help, the
+    per-frame Python work holds the GIL)."""
+    qpos = clip_qpos(robot, clip)
+    m = robot.model
+    feet = foot_geoms(robot)
+    pos = np.empty((clip.num_frames, m.nbody - 1, 3))
+    quat = np.empty((clip.num_frames, m.nbody - 1, 4))
+    geom_pos = np.empty((clip.num_frames, len(feet), 3))
+    geom_mat = np.empty((clip.num_frames, len(feet), 9))
+
+    d = mujoco.MjData(m)
+    for t in range(clip.num_frames):
+        d.qpos[:] = qpos[t]
+        mujoco.mj_kinematics(m, d)
+        pos[t] = d.xpos[1:]
+        quat[t] = d.xquat[1:]
+        geom_pos[t] = d.geom_xpos[feet]
+        geom_mat[t] = d.geom_xmat[feet]
+    lowest = _lowest_point(m, feet, geom_pos, geom_mat.reshape(-1, len(feet), 3, 3))
+    ext_pos, ext_quat = _extended(robot, pos, quat)
+    return BodyTrajectory(pos=np.concatenate([pos, ext_pos], axis=1), quat=np.concatenate([quat, ext_quat], axis=1),
+                          lowest_foot_z=lowest)
+
+
+def foot_geoms(robot: RobotModel) -> np.ndarray:
+    """Collision geoms attached to the two foot bodies (or, for extended feet, their parents)."""
+    m, kb = robot.model, robot.spec.key_bodies
+    bodies = set()
+    for name in (kb.left_foot, kb.right_foot):
+        ext = robot.spec.extended(name)
+        bodies.add(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ext.parent if ext else name))
+    return np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies
+                     and (m.geom_contype[g] or m.geom_conaffinity[g])], dtype=int)
+
+
+def _lowest_point(m: mujoco.MjModel, geoms: np.ndarray, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+    """Lowest world z over the given geoms' surfaces, per frame; xpos (T, G, 3), xmat (T, G, 3, 3)."""
+    lows = []
+    for k, g in enumerate(geoms):
+        z, up, s = xpos[:, k, 2], xmat[:, k, 2], m.geom_size[g]  # up: world z row of the rotation
+        kind = m.geom_type[g]
+        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            low = z - s[0]
+        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            low = z - s[0] - s[1] * np.abs(up[:, 2])
+        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            low = z - s[1] * np.abs(up[:, 2]) - s[0] * np.sqrt(np.clip(1.0 - up[:, 2] ** 2, 0.0, None))
+        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+            low = z - np.abs(up) @ s
+        elif kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
+            low = z - np.linalg.norm(up * s, axis=-1)
+        elif kind == mujoco.mjtGeom.mjGEOM_MESH:
+            start, count = m.mesh_vertadr[m.geom_dataid[g]], m.mesh_vertnum[m.geom_dataid[g]]
+            low = z + np.min(up @ m.mesh_vert[start:start + count].T, axis=-1)
+        else:
+            continue
+        lows.append(low)
+    return np.min(lows, axis=0) if lows else np.full(xpos.shape[0], np.nan)
+
+
+def _extended(robot: RobotModel, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    exts = robot.spec.extended_bodies
+    if not exts:
+        return pos[:, :0], quat[:, :0]
+    parents = [robot.body_index(e.parent) for e in exts]
+    offsets = np.array([e.offset for e in exts])
+    parent_quat = quat[:, parents]
+    return pos[:, parents] + rotations.rotate(parent_quat, np.broadcast_to(offsets, parent_quat.shape[:-1] + (3,))), \
+        parent_quat.copy()

@@ -1,0 +1,134 @@
+"""The motion library: a manifest's clips imported for one robot at the control rate, with forward
+kinematics, dataset membership and split; the source of reset states and expert batches.
+
+Import pipeline per file: read (MotionSource) → validate and reorder joints → resample to the control rate →
+forward kinematics → content-addressed cache. Files already in the cache are loaded, not recomputed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ufo_core import __version__
+from ufo_core.motion.cache import (
+    ImportedClip,
+    MotionCache,
+    cache_key,
+    file_sha256,
+    robot_fingerprint,
+)
+from ufo_core.motion.clip import MotionClip
+from ufo_core.motion.kinematics import forward_kinematics
+from ufo_core.motion.manifest import ClipRecord, DatasetEntry, Manifest
+from ufo_core.motion.resample import resample
+from ufo_core.motion.validate import ClipReport, conform
+from ufo_core.robot.model import RobotModel
+
+SYNTHETIC_DATASET = "synthetic"
+
+
+@dataclass(frozen=True)
+class LibraryClip:
+    dataset: str
+    split: str
+    file: str
+    sha256: str
+    cache_key: str
+    data: ImportedClip
+
+    @property
+    def clip(self) -> MotionClip:
+        return self.data.clip
+
+    def record(self) -> ClipRecord:
+        return ClipRecord(dataset=self.dataset, name=self.clip.name, file=self.file, sha256=self.sha256,
+                          cache_key=self.cache_key, frames=self.clip.num_frames, seconds=round(self.clip.duration, 4),
+                          split=self.split, limit_violation_pct=round(self.data.report.limit_violation_pct, 4),
+                          lowest_foot_z_median=round(float(np.median(self.data.bodies.lowest_foot_z)), 5))
+
+
+def import_clip(clip: MotionClip, report: ClipReport, robot: RobotModel, control_hz: float) -> ImportedClip:
+    """Resample a validated clip to the control rate and add its forward kinematics."""
+    at_rate = resample(clip, control_hz)
+    return ImportedClip(clip=at_rate, bodies=forward_kinematics(robot, at_rate), report=report)
+
+
+def import_file(path: Path, robot: RobotModel, *, source, fps: float | None, control_hz: float,
+                cache: MotionCache | None) -> tuple[str, str, list[ImportedClip]]:
+    """(file sha256, cache key, clips) for one file; read from the cache when possible, stored after.
+
+    Nothing is written unless every clip of the file validated, so bad input leaves no cache entry.
+    """
+    digest = file_sha256(path)
+    key = cache_key(digest, source.name, fps, robot_fingerprint(robot), control_hz)
+    if cache is not None and (cached := cache.load(key)) is not None:
+        return digest, key, cached
+    imported = [import_clip(*conform(raw, robot), robot, control_hz)
+                for raw in source.read(path, robot.spec, fps=fps)]
+    if cache is not None:
+        cache.store(key, imported)
+    return digest, key, imported
+
+
+class MotionLibrary:
+    def __init__(self, robot: RobotModel, control_hz: float, clips: list[LibraryClip],
+                 weights: dict[str, float]):
+        self.robot = robot
+        self.control_hz = control_hz
+        self.clips = clips
+        self.weights = weights  # normalised, training datasets only
+
+    @classmethod
+    def from_manifest(cls, manifest: Manifest, base: Path, robot: RobotModel, *, cache: MotionCache | None = None,
+                      on_file: Callable[[Path], None] | None = None) -> MotionLibrary:
+        from ufo_core.registry import get_registry
+
+        registry = get_registry()
+        files = [(entry, path) for entry in manifest.datasets for path in entry.files(base)]
+        clips: list[LibraryClip] = []
+        for entry, path in files:
+            source = registry.motion_source_for(path, entry.format)
+            digest, key, imported = import_file(path, robot, source=source, fps=entry.fps,
+                                                control_hz=manifest.control_hz, cache=cache)
+            clips.extend(_library_clip(entry, path, digest, key, c) for c in imported)
+            if on_file:
+                on_file(path)
+        return cls(robot, manifest.control_hz, clips, manifest.train_weights())
+
+    @classmethod
+    def synthetic(cls, robot: RobotModel, control_hz: float = 50.0) -> MotionLibrary:
+        """The embedded default: kinematic clips synthesised for this robot (no data needed)."""
+        from ufo_core.motion.synth import synthesize_default_motions
+        from ufo_core.motion.validate import _report
+
+        clips = []
+        for clip in synthesize_default_motions(robot, fps=control_hz):
+            data = import_clip(clip, _report(clip, robot, clip.num_frames), robot, control_hz)
+            clips.append(LibraryClip(dataset=SYNTHETIC_DATASET, split="train", file="<synthesized>", sha256="",
+                                     cache_key="", data=data))
+        return cls(robot, control_hz, clips, {SYNTHETIC_DATASET: 1.0})
+
+    def manifest(self, datasets: list[DatasetEntry]) -> Manifest:
+        return Manifest(ufo_version=__version__, robot=self.robot.spec.name, control_hz=self.control_hz,
+                        datasets=datasets, clips=[c.record() for c in self.clips])
+
+    def split(self, name: str) -> list[LibraryClip]:
+        return [c for c in self.clips if c.split == name]
+
+    def train_sampler(self, *, seed: int, sampler: str = "fixed-ratio"):
+        """A Sampler over the training clips; returned clip ids index `split("train")`."""
+        from ufo_core.registry import get_registry
+
+        train = self.split("train")
+        names = list(self.weights)
+        cls = get_registry().sampler(sampler)
+        return cls([names.index(c.dataset) for c in train], [self.weights[n] for n in names], seed=seed)
+
+
+def _library_clip(entry: DatasetEntry, path: Path, digest: str, key: str, data: ImportedClip) -> LibraryClip:
+    return LibraryClip(dataset=entry.name, split=entry.split_of(data.clip.name), file=str(path), sha256=digest,
+                       cache_key=key, data=data)

@@ -1,0 +1,118 @@
+"""Data manifest: which motion sources a run uses, their fixed mixture weights and train/test splits, and
+(after `ufo data import`) the resolved clips with their content hashes.
+
+Paths are relative to the manifest's own folder, so a manifest and its data can move together.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import glob
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import Field, model_validator
+
+from ufo_core import formats
+from ufo_core.config import StrictModel, atomic_write_text
+from ufo_core.errors import ConfigError
+
+
+class DatasetEntry(StrictModel):
+    """One source: files, folders or glob patterns of one format, at one mixture weight.
+
+    `split: test` holds a whole source out of training (e.g. g1_moves held out from LAFAN1 training);
+    `test_clips` holds out the clips whose names match any of these patterns.
+    """
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+    paths: list[str] = Field(min_length=1)
+    format: str = "auto"
+    fps: float | None = Field(default=None, gt=0)
+    weight: float = Field(default=1.0, ge=0, allow_inf_nan=False)
+    split: Literal["train", "test"] = "train"
+    test_clips: list[str] = []
+
+    def split_of(self, clip_name: str) -> str:
+        if self.split == "test" or any(fnmatch.fnmatch(clip_name, p) for p in self.test_clips):
+            return "test"
+        return "train"
+
+    def files(self, base: Path) -> list[Path]:
+        """Every file the entry names, sorted, folders expanded (non-recursive patterns apply)."""
+        found: list[Path] = []
+        for pattern in self.paths:
+            full = Path(pattern).expanduser()
+            full = full if full.is_absolute() else base / full
+            if full.is_dir():
+                found.extend(sorted(p for p in full.rglob("*") if p.is_file() and not p.name.startswith(".")
+                                    and p.suffix.lower() in {".csv", ".npz", ".pkl", ".pickle"}))
+            else:
+                matches = sorted(Path(p) for p in glob.glob(str(full)))
+                if not matches:
+                    raise ConfigError(f"'{pattern}' matches no file (looked in {full.parent})",
+                                      field=f"datasets.{self.name}.paths")
+                found.extend(matches)
+        return found
+
+
+class ClipRecord(StrictModel):
+    """A resolved clip, as written by `ufo data import`."""
+
+    dataset: str
+    name: str
+    file: str
+    sha256: str
+    cache_key: str
+    frames: int
+    seconds: float
+    split: Literal["train", "test"]
+    limit_violation_pct: float
+    lowest_foot_z_median: float
+
+
+class Manifest(StrictModel):
+    format: Literal["manifest"] = "manifest"
+    format_version: int = formats.FORMAT_VERSIONS["manifest"]
+    ufo_version: str = ""
+    robot: str
+    control_hz: float = Field(default=50.0, gt=0)
+    datasets: list[DatasetEntry] = Field(min_length=1)
+    clips: list[ClipRecord] = []
+
+    @model_validator(mode="after")
+    def _check(self) -> Manifest:
+        names = [d.name for d in self.datasets]
+        if len(set(names)) != len(names):
+            raise ValueError(f"dataset names must be unique: {names}")
+        if not any(d.split == "train" and d.weight > 0 for d in self.datasets):
+            raise ValueError("no training dataset with a positive weight")
+        return self
+
+    @classmethod
+    def read(cls, path: str | Path) -> tuple[Manifest, Path]:
+        """Load and version-check; returns the manifest and the folder its paths are relative to."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except (OSError, yaml.YAMLError) as exc:
+            raise ConfigError(f"cannot read manifest: {exc}", source=path) from None
+        if not isinstance(data, dict):
+            raise ConfigError("a manifest is a YAML mapping", source=path)
+        data.setdefault("format", "manifest")
+        data.setdefault("format_version", formats.FORMAT_VERSIONS["manifest"])
+        formats.check("manifest", data, path)
+        return cls.from_data(data, source=path), path.parent.resolve()
+
+    def write(self, path: str | Path) -> Path:
+        path = Path(path)
+        data = {**self.model_dump(mode="json"), **formats.stamp("manifest")}
+        atomic_write_text(path, yaml.safe_dump(data, sort_keys=False))
+        return path
+
+    def train_weights(self) -> dict[str, float]:
+        """Normalised weights of the training datasets."""
+        train = {d.name: d.weight for d in self.datasets if d.split == "train"}
+        total = sum(train.values())
+        return {k: v / total for k, v in train.items()}

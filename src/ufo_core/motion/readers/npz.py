@@ -1,0 +1,67 @@
+"""NPZ motion files, read with `allow_pickle=False` (an NPZ can smuggle pickles; ufo never loads them).
+
+Two layouts:
+- RobotState NPZ: `root_pos` (T, 3), `root_quat` (T, 4, x y z w) or `root_rot` (same), `dof_pos` (T, n),
+  optional `joint_names` (n,), and `fps` or `time` (T,).
+- mjlab NPZ (`csv_to_npz`): `fps`, `joint_pos` (T, n), `body_pos_w` (T, B, 3), `body_quat_w` (T, B, 4, w x y z);
+  the root is body 0. Joints are in the model's joint order.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from ufo_core import rotations
+from ufo_core.errors import MotionDataError
+from ufo_core.motion.clip import RawMotion
+from ufo_core.robot.spec import RobotSpec
+
+
+class NpzSource:
+    name: ClassVar[str] = "npz"
+    suffixes: ClassVar[tuple[str, ...]] = (".npz",)
+
+    def read(self, path: Path, robot: RobotSpec, *, fps: float | None = None) -> list[RawMotion]:
+        arrays = _load(path)
+        if "body_pos_w" in arrays and "joint_pos" in arrays:
+            root_pos = _get(path, arrays, "body_pos_w", ndim=3)[:, 0]
+            root_quat = _get(path, arrays, "body_quat_w", ndim=3)[:, 0]
+            joint_pos = _get(path, arrays, "joint_pos", ndim=2)
+        elif "root_pos" in arrays and "dof_pos" in arrays:
+            key = "root_quat" if "root_quat" in arrays else "root_rot"
+            root_pos = _get(path, arrays, "root_pos", ndim=2)
+            root_quat = rotations.xyzw_to_wxyz(_get(path, arrays, key, ndim=2))
+            joint_pos = _get(path, arrays, "dof_pos", ndim=2)
+        else:
+            raise MotionDataError(path, f"unknown NPZ layout (keys {sorted(arrays)}); expected root_pos + "
+                                        "root_quat + dof_pos (RobotState) or joint_pos + body_pos_w + body_quat_w (mjlab)")
+        names = [str(n) for n in arrays["joint_names"]] if "joint_names" in arrays else None
+        file_fps = float(np.asarray(arrays["fps"]).reshape(-1)[0]) if "fps" in arrays else None
+        time = np.asarray(arrays["time"], dtype=np.float64) if "time" in arrays else None
+        return [RawMotion(name=path.stem, path=path, root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos,
+                          fps=fps if fps is not None else file_fps, joint_names=names, time=time)]
+
+
+def _load(path: Path) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {k: npz[k] for k in npz.files}
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise MotionDataError(path, "contains pickled objects, which ufo does not load from NPZ files") from None
+        raise MotionDataError(path, f"corrupt NPZ: {exc}") from None
+    except (zipfile.BadZipFile, EOFError, OSError) as exc:
+        raise MotionDataError(path, f"truncated or corrupt NPZ ({type(exc).__name__}: {exc}); re-export or "
+                                    "re-download the file") from None
+
+
+def _get(path: Path, arrays: dict[str, np.ndarray], key: str, *, ndim: int) -> np.ndarray:
+    value = arrays[key]
+    if value.ndim != ndim or not np.issubdtype(value.dtype, np.number):
+        raise MotionDataError(path, f"key '{key}' has shape {value.shape} and dtype {value.dtype}; expected a "
+                                    f"{ndim}-D numeric array", column=key)
+    return value.astype(np.float64)

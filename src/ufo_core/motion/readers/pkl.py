@@ -1,0 +1,93 @@
+"""Pickled motion files, loaded with the restricted unpickler (`safe_pickle`).
+
+Layouts:
+- MimicKit: a `Motion` object or a dict with `fps` and `frames` (T, 6 + n) = root position, root rotation as
+  an exponential map, n joints.
+- GMR: a dict with `fps`, `root_pos` (T, 3), `root_rot` (T, 4, x y z w), `dof_pos` (T, n).
+- ufo_pkl (multi-motion): a dict of motion key -> dict with `root_trans_offset` (T, 3), `dof_pos` (T, n),
+  `fps`, and `root_quat` (x y z w) or `pose_aa` (T, J, 3) whose entry 0 is the root's axis-angle. Each key is
+  one clip, named `<file stem>:<key>`.
+"""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ufo_core import rotations
+from ufo_core.errors import MotionDataError
+from ufo_core.motion.clip import RawMotion
+from ufo_core.motion.readers.safe_pickle import RecordStandIn, RefusedGlobal, safe_loads
+from ufo_core.robot.spec import RobotSpec
+
+
+class PickleSource:
+    name: ClassVar[str] = "pkl"
+    suffixes: ClassVar[tuple[str, ...]] = (".pkl", ".pickle")
+
+    def read(self, path: Path, robot: RobotSpec, *, fps: float | None = None) -> list[RawMotion]:
+        try:
+            obj = safe_loads(path.read_bytes())
+        except RefusedGlobal as exc:
+            raise MotionDataError(path, str(exc)) from None
+        except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError) as exc:
+            raise MotionDataError(path, f"truncated or corrupt pickle ({type(exc).__name__}: {exc})") from None
+        if isinstance(obj, RecordStandIn):
+            obj = obj.__dict__
+        if not isinstance(obj, dict):
+            raise MotionDataError(path, f"expected a dict or a MimicKit Motion at the top, found {type(obj).__name__}")
+        if "frames" in obj:
+            return [_mimickit(path, path.stem, obj, fps)]
+        if "root_pos" in obj and "dof_pos" in obj:
+            return [_gmr(path, path.stem, obj, fps)]
+        records = {k: v for k, v in obj.items() if isinstance(v, dict) and "root_trans_offset" in v}
+        if records and len(records) == len(obj):
+            return [_ufo_record(path, f"{path.stem}:{key}", rec, fps) for key, rec in records.items()]
+        raise MotionDataError(path, f"unknown pickle layout (top-level keys {sorted(map(str, obj))[:8]}); "
+                                    "expected MimicKit (fps, frames), GMR (fps, root_pos, root_rot, dof_pos) or "
+                                    "ufo_pkl (key -> root_trans_offset, dof_pos, fps)")
+
+
+def _array(path: Path, record: dict, key: str, ndim: int) -> np.ndarray:
+    value = record.get(key)
+    if not isinstance(value, np.ndarray) or value.ndim != ndim or not np.issubdtype(value.dtype, np.number):
+        shape = getattr(value, "shape", type(value).__name__)
+        raise MotionDataError(path, f"'{key}' must be a {ndim}-D numeric array, found {shape}", column=key)
+    return value.astype(np.float64)
+
+
+def _fps(record: dict, override: float | None) -> float | None:
+    if override is not None:
+        return override
+    value = record.get("fps")
+    return None if value is None else float(np.asarray(value).reshape(-1)[0])
+
+
+def _mimickit(path: Path, name: str, record: dict[str, Any], fps: float | None) -> RawMotion:
+    frames = _array(path, record, "frames", 2)
+    if frames.shape[1] < 7:
+        raise MotionDataError(path, f"'frames' has {frames.shape[1]} columns; MimicKit frames need 6 root values "
+                                    "plus the joints", column="frames")
+    return RawMotion(name=name, path=path, root_pos=frames[:, :3],
+                     root_quat=rotations.from_axis_angle(frames[:, 3:6]), joint_pos=frames[:, 6:],
+                     fps=_fps(record, fps))
+
+
+def _gmr(path: Path, name: str, record: dict[str, Any], fps: float | None) -> RawMotion:
+    return RawMotion(name=name, path=path, root_pos=_array(path, record, "root_pos", 2),
+                     root_quat=rotations.xyzw_to_wxyz(_array(path, record, "root_rot", 2)),
+                     joint_pos=_array(path, record, "dof_pos", 2), fps=_fps(record, fps))
+
+
+def _ufo_record(path: Path, name: str, record: dict[str, Any], fps: float | None) -> RawMotion:
+    if "root_quat" in record:
+        quat = rotations.xyzw_to_wxyz(_array(path, record, "root_quat", 2))
+    else:
+        quat = rotations.from_axis_angle(_array(path, record, "pose_aa", 3)[:, 0])
+    names = record.get("joint_names")
+    return RawMotion(name=name, path=path, root_pos=_array(path, record, "root_trans_offset", 2), root_quat=quat,
+                     joint_pos=_array(path, record, "dof_pos", 2), fps=_fps(record, fps),
+                     joint_names=[str(n) for n in names] if names is not None else None)

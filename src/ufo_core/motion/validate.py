@@ -1,0 +1,132 @@
+"""Turn a reader's RawMotion into a MotionClip for a robot, or fail with an error naming file, row, column.
+
+Checks: shapes and frame count, joint names against the RobotSpec (aliases allowed, nothing missing or
+extra), joint count when the file has no names, finite values, quaternion norms, fps (given or from time
+stamps, which must strictly increase), and root height. Joint-limit violations are measured, not refused:
+retargeted data often grazes limits and the simulator clamps anyway.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ufo_core import rotations
+from ufo_core.errors import MotionDataError
+from ufo_core.motion.clip import MotionClip, RawMotion
+from ufo_core.robot.model import RobotModel
+
+QUAT_NORM_TOLERANCE = 0.05  # text files round quaternions; a wrong column order is off by far more
+MIN_FPS, MAX_FPS = 1.0, 1000.0
+# A root whose highest point in the clip is below this fraction of the standing height, or whose median is
+# above this multiple of it, is most likely in other units or of another robot.
+ROOT_HEIGHT_MIN_FRACTION, ROOT_HEIGHT_MAX_FACTOR = 0.25, 3.0
+
+
+@dataclass(frozen=True)
+class ClipReport:
+    """What validation measured about a clip (kept in the cache and the import report)."""
+
+    frames: int
+    fps: float
+    seconds: float
+    limit_violation_pct: float
+    worst_joint: str | None
+    worst_joint_pct: float
+
+
+def conform(raw: RawMotion, robot: RobotModel) -> tuple[MotionClip, ClipReport]:
+    spec = robot.spec
+    path = raw.path
+    frames = _check_shapes(raw)
+    joint_pos = _reorder_joints(raw, robot)
+    for key, array in (("root_pos", raw.root_pos), ("root_quat", raw.root_quat), ("joint_pos", raw.joint_pos)):
+        bad = np.argwhere(~np.isfinite(array))
+        if bad.size:
+            frame, col = (int(v) for v in bad[0])
+            row, label = raw.where(key, frame, col)
+            raise MotionDataError(path, f"value {array[frame, col]} is not finite ({len(bad)} such values)",
+                                  row=row, column=label)
+    norms = np.linalg.norm(raw.root_quat, axis=1)
+    off = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOLERANCE)
+    if off.size:
+        row, _ = raw.where("root_quat", int(off[0]), 0)
+        raise MotionDataError(path, f"root quaternion has norm {norms[off[0]]:.4f} (should be 1) in {off.size} "
+                                    "frames; check the column order (x, y, z, w) and units", row=row,
+                              column="root quaternion")
+    fps = _fps(raw)
+    heights = raw.root_pos[:, 2]
+    if heights.max() < ROOT_HEIGHT_MIN_FRACTION * spec.standing_height or \
+            np.median(heights) > ROOT_HEIGHT_MAX_FACTOR * spec.standing_height:
+        raise MotionDataError(path, f"root height (median {np.median(heights):.3f} m, max {heights.max():.3f} m) is "
+                                    f"implausible for '{spec.name}' (stands at {spec.standing_height} m): wrong "
+                                    "units (cm?), axes (y up?) or robot", column="root z")
+    clip = MotionClip(name=raw.name, source=str(path), fps=fps, root_pos=raw.root_pos.copy(),
+                      root_quat=rotations.make_continuous(rotations.normalize(raw.root_quat)), joint_pos=joint_pos)
+    return clip, _report(clip, robot, frames)
+
+
+def _check_shapes(raw: RawMotion) -> int:
+    frames = raw.root_pos.shape[0]
+    expected = {"root_pos": (frames, 3), "root_quat": (frames, 4)}
+    for key, shape in expected.items():
+        if getattr(raw, key).shape != shape:
+            raise MotionDataError(raw.path, f"'{key}' has shape {getattr(raw, key).shape}, expected {shape}")
+    if raw.joint_pos.ndim != 2 or raw.joint_pos.shape[0] != frames:
+        raise MotionDataError(raw.path, f"joint positions have shape {raw.joint_pos.shape}, expected ({frames}, n)")
+    if frames < 2:
+        raise MotionDataError(raw.path, f"has {frames} frame(s); a clip needs at least 2")
+    return frames
+
+
+def _reorder_joints(raw: RawMotion, robot: RobotModel) -> np.ndarray:
+    spec = robot.spec
+    n_file = raw.joint_pos.shape[1]
+    if raw.joint_names is None:
+        if n_file != spec.num_joints:
+            raise MotionDataError(raw.path, f"has {n_file} joint columns but robot '{spec.name}' has "
+                                            f"{spec.num_joints} joints: wrong robot, or name the joints")
+        return raw.joint_pos.copy()
+    mapped = [spec.canonical_joint_name(n) for n in raw.joint_names]
+    unknown = [n for n, m in zip(raw.joint_names, mapped, strict=True) if m is None]
+    if unknown:
+        raise MotionDataError(raw.path, f"joints {unknown} are not joints of robot '{spec.name}' (add "
+                                        "joint_aliases to the spec, or pick the right robot)", column=unknown[0])
+    dup = sorted({m for m in mapped if mapped.count(m) > 1})
+    if dup:
+        raise MotionDataError(raw.path, f"several columns map to the same joint(s) {dup}")
+    missing = [j for j in spec.joint_names if j not in mapped]
+    if missing:
+        raise MotionDataError(raw.path, f"lacks joints {missing} of robot '{spec.name}'")
+    return raw.joint_pos[:, [mapped.index(j) for j in spec.joint_names]].copy()
+
+
+def _fps(raw: RawMotion) -> float:
+    if raw.time is not None:
+        dt = np.diff(raw.time)
+        bad = np.flatnonzero(~(dt > 0))
+        if bad.size:
+            row, _ = raw.where("time", int(bad[0]) + 1, 0)
+            raise MotionDataError(raw.path, f"time stamps must strictly increase; {raw.time[bad[0] + 1]} follows "
+                                            f"{raw.time[bad[0]]}", row=row, column="time")
+        fps = raw.fps if raw.fps is not None else 1.0 / float(np.median(dt))
+    elif raw.fps is None:
+        raise MotionDataError(raw.path, "frame rate unknown: the file has no time column or fps field; give it "
+                                        "(--fps, or `fps:` for this dataset in the manifest)")
+    else:
+        fps = raw.fps
+    if not (np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        raise MotionDataError(raw.path, f"fps {fps} outside [{MIN_FPS}, {MAX_FPS}]", column="fps")
+    return float(fps)
+
+
+def _report(clip: MotionClip, robot: RobotModel, frames: int) -> ClipReport:
+    lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
+    outside = (clip.joint_pos < lo - 1e-6) | (clip.joint_pos > hi + 1e-6)
+    per_joint = outside.mean(axis=0) * 100.0
+    worst = int(np.argmax(per_joint))
+    return ClipReport(frames=frames, fps=clip.fps, seconds=clip.duration,
+                      limit_violation_pct=float(outside.mean() * 100.0),
+                      worst_joint=robot.spec.joint_names[worst] if per_joint[worst] > 0 else None,
+                      worst_joint_pct=float(per_joint[worst]))
