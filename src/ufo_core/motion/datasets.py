@@ -104,13 +104,15 @@ class DownloadError(DatasetError):
 class OfflineError(DatasetError):
     """The host could not be reached at all; the message says how to get the missing files by hand."""
 
-    def __init__(self, host: str, reason: str, directory: Path, missing: list[tuple[str, str]]):
+    def __init__(
+        self, host: str, reason: str, directory: Path, missing: list[tuple[str, str]], base_url: str
+    ):
         self.host = host
         self.directory = directory
         self.missing = [dest for dest, _ in missing]
         shown = "\n".join(f"  {dest} from {url}" for dest, url in missing[:_MISSING_SHOWN])
         more = len(missing) - _MISSING_SHOWN
-        rest = f"\n  and {more} more (see the dataset's file list)" if more > 0 else ""
+        rest = f"\n  and {more} more from {base_url}" if more > 0 else ""
         super().__init__(
             f"cannot reach {host} ({reason}); you appear to be offline. Download the files manually from the "
             f"URLs below and place them in {directory}, or copy an existing dataset folder there. "
@@ -314,7 +316,7 @@ def fetch_dataset(
             _download(_file_url(dataset, file, mirror), directory / file.dest, file, timeout, advance)
         except _Unreachable as exc:
             missing = [(f.dest, _file_url(dataset, f, mirror)) for f in todo[i:]]
-            raise OfflineError(exc.host, exc.reason, directory, missing) from None
+            raise OfflineError(exc.host, exc.reason, directory, missing, _url_base(dataset, mirror)) from None
 
     selected_dests = {f.dest for f in selected}
     present = [f for f in dataset.files if f.dest in selected_dests or _is_intact(directory / f.dest, f)]
@@ -367,10 +369,16 @@ def _scheme_ok(url: str) -> bool:
     return urlparse(url).scheme in URL_SCHEMES
 
 
-def _file_url(dataset: Dataset, file: DatasetFile, mirror: str | None) -> str:
+def _url_base(dataset: Dataset, mirror: str | None) -> str:
+    """The source repository's raw URL prefix, or the mirror's folder for this dataset."""
     if mirror is None:
-        return dataset.base_url + quote(file.source)
-    return mirror.replace("{name}", dataset.name).rstrip("/") + "/" + quote(file.dest)
+        return dataset.base_url
+    return mirror.replace("{name}", dataset.name).rstrip("/") + "/"
+
+
+def _file_url(dataset: Dataset, file: DatasetFile, mirror: str | None) -> str:
+    # The source keeps its own layout; a mirror is a copy of a dataset folder, so it uses local names.
+    return _url_base(dataset, mirror) + quote(file.source if mirror is None else file.dest)
 
 
 def _sha256_of(path: Path) -> str:

@@ -172,7 +172,8 @@ def _trimmed_range(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _box(origin: np.ndarray, axes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Primitive:
     """Box spanning [lo, hi] along the columns of `axes`, measured from `origin`."""
-    return Primitive(_BOX, np.maximum((hi - lo) / 2.0, MIN_HALF_SIZE), origin + axes @ ((lo + hi) / 2.0), axes)
+    half = np.maximum((hi - lo) / 2.0, MIN_HALF_SIZE)
+    return Primitive(_BOX, half, origin + axes @ ((lo + hi) / 2.0), axes)
 
 
 def simplify_collisions(mjcf_path: Path, *, keep_visuals: bool = False) -> SimplifiedModel:
@@ -239,9 +240,10 @@ def _spec_geoms_by_id(spec: mujoco.MjSpec, model: mujoco.MjModel, path: Path) ->
         geom = by_id.get(gid)
         if (geom is None or geom.parent.id != model.geom_bodyid[gid]
                 or int(geom.type) != int(model.geom_type[gid])):
-            raise ConfigError(f"compiled geom {gid} (body '{model.body(model.geom_bodyid[gid]).name}') has no "
-                              "matching MjSpec geom on the same body with the same type; models compiled with "
-                              "fusestatic or generated geoms are not supported", source=path)
+            body = model.body(model.geom_bodyid[gid]).name
+            raise ConfigError(f"compiled geom {gid} (body '{body}') has no matching MjSpec geom on the same "
+                              "body with the same type; models compiled with fusestatic or with generated "
+                              "geoms are not supported", source=path)
         out.append(geom)
     return out
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
-from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -179,7 +178,7 @@ class RobotSpec(StrictModel):
         return self
 
     # ------------------------------------------------------------------ derived quantities
-    @cached_property
+    @property
     def joint_names(self) -> list[str]:
         return [j.name for j in self.joints]
 
@@ -187,29 +186,29 @@ class RobotSpec(StrictModel):
     def num_joints(self) -> int:
         return len(self.joints)
 
-    @cached_property
+    @property
     def kp(self) -> np.ndarray:
         w = self.pd.omega
         return np.array([j.kp if j.kp is not None else j.armature * w * w for j in self.joints])
 
-    @cached_property
+    @property
     def kd(self) -> np.ndarray:
         w, zeta = self.pd.omega, self.pd.damping_ratio
         return np.array([j.kd if j.kd is not None else 2.0 * zeta * j.armature * w for j in self.joints])
 
-    @cached_property
+    @property
     def effort_limit(self) -> np.ndarray:
         return np.array([j.effort_limit for j in self.joints])
 
-    @cached_property
+    @property
     def velocity_limit(self) -> np.ndarray:
         return np.array([j.velocity_limit for j in self.joints])
 
-    @cached_property
+    @property
     def default_pos(self) -> np.ndarray:
         return np.array([j.default_pos for j in self.joints])
 
-    @cached_property
+    @property
     def action_scale(self) -> np.ndarray:
         """Radians of joint target per unit of (clipped) action, per joint."""
         if self.action.rule == "constant":

@@ -1,0 +1,1 @@
+"""The `ufo` command line (typer): one module per command group."""

@@ -1,0 +1,33 @@
+"""The `ufo` command: sub-commands are registered here and live one group per module."""
+
+from __future__ import annotations
+
+import typer
+
+from ufo_core import __version__
+from ufo_core.cli import data, robot
+from ufo_core.cli.common import err_console
+from ufo_core.cli.plugins import plugins
+from ufo_core.cli.quickstart import quickstart
+from ufo_core.versions import simulator_line
+
+app = typer.Typer(
+    help="ufo: unsupervised RL for humanoid whole-body control. Robots, algorithms and data formats are plugins.",
+    no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False,
+)
+app.add_typer(robot.app, name="robot")
+app.add_typer(data.app, name="data")
+app.command("plugins")(plugins)
+app.command("quickstart")(quickstart)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"ufo {__version__}\n{simulator_line()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                      help="Print ufo's and the simulator stack's versions.")) -> None:
+    err_console.print(f"[dim]ufo {__version__} · {simulator_line()}[/]", highlight=False)

@@ -1,0 +1,123 @@
+"""Plugin discovery with real packages: built and pip-installed (into a target folder) during the test,
+then listed by a real `ufo plugins` process."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from ufo_core.registry import get_registry
+
+GOOD = '''
+from ufo_core.registry import hookimpl
+from ufo_core.robot import JointSpec, KeyBodies, MjcfSource, RobotSpec
+
+
+@hookimpl
+def ufo_robots():
+    spec = RobotSpec(name="toy-bot", mjcf=MjcfSource(path="/nonexistent/toy.xml"),
+                     joints=[JointSpec(name="hinge", effort_limit=1.0, velocity_limit=1.0, armature=0.01)],
+                     key_bodies=KeyBodies(root="base", torso="base", head="base", left_foot="base",
+                                          right_foot="base", left_hand="base", right_hand="base"),
+                     contact_bodies=["base"], standing_height=0.5)
+    return [spec]
+'''
+BROKEN = "raise RuntimeError('this plugin is broken on purpose')\n"
+TYPO = '''
+from ufo_core.registry import hookimpl
+
+
+@hookimpl
+def ufo_robot():  # not a ufo hook
+    return []
+'''
+CLASH = '''
+from ufo_core.registry import hookimpl
+from ufo_robots.g1 import g1_spec
+
+
+@hookimpl
+def ufo_robots():
+    return [g1_spec()]  # 'g1' is already taken by ufo-robots
+'''
+
+
+def _package(root: Path, dist: str, module: str, body: str) -> Path:
+    pkg = root / dist
+    (pkg / module).mkdir(parents=True)
+    (pkg / module / "__init__.py").write_text(body)
+    (pkg / "pyproject.toml").write_text(textwrap.dedent(f"""
+        [build-system]
+        requires = ["setuptools>=68"]
+        build-backend = "setuptools.build_meta"
+
+        [project]
+        name = "{dist}"
+        version = "3.2.1"
+
+        [project.entry-points.ufo]
+        {dist} = "{module}"
+
+        [tool.setuptools]
+        packages = ["{module}"]
+    """))
+    return pkg
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("plugins")
+    target = root / "site"
+    packages = [_package(root, "ufo-toy", "ufo_toy", GOOD), _package(root, "ufo-broken", "ufo_broken", BROKEN),
+                _package(root, "ufo-typo", "ufo_typo", TYPO), _package(root, "ufo-clash", "ufo_clash", CLASH)]
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+                    "--no-index", "--target", str(target), *map(str, packages)], check=True)
+    return target
+
+
+def _ufo(target: Path, *args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")]),
+           "COLUMNS": "200"}
+    return subprocess.run([sys.executable, "-m", "ufo_core", *args], env=env, capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_plugins_lists_distributions_and_reports_broken_ones(installed):
+    result = _ufo(installed, "plugins")
+    assert result.returncode == 0, result.stderr
+    out = result.stdout
+    assert "ufo-toy 3.2.1" in out and "robots: toy-bot" in out
+    assert "ufo-broken 3.2.1" in out and "this plugin is broken on purpose" in out
+    assert "ufo-typo" in out and "ufo_robot" in out and "BROKEN" in out
+    # plugins load in entry-point name order, so ufo-clash takes 'g1' first and ufo-robots' copy is refused
+    assert "robot 'g1' is already registered by ufo-clash; skipped" in out
+    # the healthy plugins still load
+    assert "motion sources: csv, npz, pkl" in out and "samplers: fixed-ratio" in out
+
+
+def test_robot_lookup_through_a_third_party_plugin(installed):
+    result = _ufo(installed, "robot", "show", "toy-bot", "--no-validate")
+    assert result.returncode == 0, result.stderr
+    assert "hinge" in result.stdout
+    # its MJCF does not exist: validation fails with a clear message, not a traceback
+    result = _ufo(installed, "robot", "show", "toy-bot")
+    assert result.returncode == 2
+    assert "MJCF not found" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_unknown_robot_names_the_known_ones():
+    from ufo_core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="known: .*g1"):
+        get_registry().robot("no-such-robot")
+
+
+def test_core_registers_through_its_own_entry_point():
+    record = next(p for p in get_registry().plugins if p.name == "ufo-core")
+    assert record.distribution == "ufo" and record.ok
+    assert record.registered["motion_sources"] == ["csv", "npz", "pkl"]
