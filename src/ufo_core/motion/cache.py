@@ -76,7 +76,7 @@ class MotionCache:
                                   root_pos=npz[f"{i}/root_pos"], root_quat=npz[f"{i}/root_quat"],
                                   joint_pos=npz[f"{i}/joint_pos"], synthetic=meta["synthetic"])
                 bodies = BodyTrajectory(pos=npz[f"{i}/body_pos"], quat=npz[f"{i}/body_quat"],
-                                        lowest_foot_z=npz[f"{i}/lowest_foot_z"])
+                                        foot_z=npz[f"{i}/foot_z"])
                 out.append(ImportedClip(clip=clip, bodies=bodies, report=ClipReport(**meta["report"])))
             return out
 
@@ -93,7 +93,7 @@ class MotionCache:
                            # body poses are derived data for observations: float32 halves the entry
                            f"{i}/body_pos": c.bodies.pos.astype(np.float32),
                            f"{i}/body_quat": c.bodies.quat.astype(np.float32),
-                           f"{i}/lowest_foot_z": c.bodies.lowest_foot_z})
+                           f"{i}/foot_z": c.bodies.foot_z})
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         try:
             with tmp.open("wb") as fh:

@@ -19,11 +19,16 @@ from ufo_core.robot.model import RobotModel
 @dataclass(frozen=True)
 class BodyTrajectory:
     """Per-frame world poses of `RobotModel.body_names`: pos (T, B, 3), quat (T, B, 4) w, x, y, z, and the
-    lowest point of the feet's collision geometry (T,)."""
+    lowest point of each foot's collision geometry (T, 2: left, right)."""
 
     pos: np.ndarray
     quat: np.ndarray
-    lowest_foot_z: np.ndarray
+    foot_z: np.ndarray
+
+    @property
+    def lowest_foot_z(self) -> np.ndarray:
+        """(T,) lowest point of either foot: ≈ 0 whenever a foot is on the ground."""
+        return self.foot_z.min(axis=1)
 
 
 def clip_qpos(robot: RobotModel, clip: MotionClip) -> np.ndarray:
@@ -41,7 +46,8 @@ def forward_kinematics(robot: RobotModel, clip: MotionClip) -> BodyTrajectory:
     per-frame Python work holds the GIL)."""
     qpos = clip_qpos(robot, clip)
     m = robot.model
-    feet = foot_geoms(robot)
+    left, right = foot_geoms(robot, "left_foot"), foot_geoms(robot, "right_foot")
+    feet = np.concatenate([left, right])
     pos = np.empty((clip.num_frames, m.nbody - 1, 3))
     quat = np.empty((clip.num_frames, m.nbody - 1, 4))
     geom_pos = np.empty((clip.num_frames, len(feet), 3))
@@ -55,20 +61,22 @@ def forward_kinematics(robot: RobotModel, clip: MotionClip) -> BodyTrajectory:
         quat[t] = d.xquat[1:]
         geom_pos[t] = d.geom_xpos[feet]
         geom_mat[t] = d.geom_xmat[feet]
-    lowest = _lowest_point(m, feet, geom_pos, geom_mat.reshape(-1, len(feet), 3, 3))
+    geom_mat = geom_mat.reshape(-1, len(feet), 3, 3)
+    split = len(left)
+    foot_z = np.stack([_lowest_point(m, left, geom_pos[:, :split], geom_mat[:, :split]),
+                       _lowest_point(m, right, geom_pos[:, split:], geom_mat[:, split:])], axis=1)
     ext_pos, ext_quat = _extended(robot, pos, quat)
     return BodyTrajectory(pos=np.concatenate([pos, ext_pos], axis=1), quat=np.concatenate([quat, ext_quat], axis=1),
-                          lowest_foot_z=lowest)
+                          foot_z=foot_z)
 
 
-def foot_geoms(robot: RobotModel) -> np.ndarray:
-    """Collision geoms attached to the two foot bodies (or, for extended feet, their parents)."""
-    m, kb = robot.model, robot.spec.key_bodies
-    bodies = set()
-    for name in (kb.left_foot, kb.right_foot):
-        ext = robot.spec.extended(name)
-        bodies.add(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ext.parent if ext else name))
-    return np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in bodies
+def foot_geoms(robot: RobotModel, role: str) -> np.ndarray:
+    """Collision geoms of a foot body (`role` "left_foot" or "right_foot"; an extended foot uses its parent)."""
+    m = robot.model
+    name = getattr(robot.spec.key_bodies, role)
+    ext = robot.spec.extended(name)
+    body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ext.parent if ext else name)
+    return np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] == body
                      and (m.geom_contype[g] or m.geom_conaffinity[g])], dtype=int)
 
 

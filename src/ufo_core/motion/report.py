@@ -51,8 +51,7 @@ def _markdown(summary: dict) -> str:
              "| dataset | clip | split | source fps | frames | seconds | limit viol. % | foot z median (m) "
              "| foot z min (m) | root z median (m) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in summary["rows"]:
-        name = f"{r['clip']} (synthetic)" if r["synthetic"] else r["clip"]
-        lines.append(f"| {r['dataset']} | {name} | {r['split']} | {r['source_fps']:g} | {r['frames']} | "
+        lines.append(f"| {r['dataset']} | {r['clip']} | {r['split']} | {r['source_fps']:g} | {r['frames']} | "
                      f"{r['seconds']:.2f} | {r['limit_violation_pct']:.2f} | {r['foot_z_median_m']:.4f} | "
                      f"{r['foot_z_min_m']:.4f} | {r['root_z_median_m']:.3f} |")
     return "\n".join(lines) + "\n"
@@ -65,16 +64,23 @@ def _plot(library: MotionLibrary, path: Path, max_clips: int = 12) -> None:
     import matplotlib.pyplot as plt
 
     clips = library.clips[:max_clips]
-    fig, axes = plt.subplots(len(clips), 1, figsize=(9, 1.6 * len(clips) + 0.6), sharex=False, squeeze=False)
+    fig, axes = plt.subplots(len(clips), 1, figsize=(9, 1.7 * len(clips) + 0.6), squeeze=False)
     for ax, c in zip(axes[:, 0], clips, strict=True):
         t = np.arange(c.clip.num_frames) / c.clip.fps
-        ax.plot(t, c.clip.root_pos[:, 2], label="root z")
-        ax.plot(t, c.data.bodies.lowest_foot_z, label="lowest foot point z")
+        foot_cm = 100.0 * c.data.bodies.foot_z
+        ax.plot(t, foot_cm[:, 0], label="left foot, lowest point (cm)")
+        ax.plot(t, foot_cm[:, 1], label="right foot, lowest point (cm)")
         ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_ylabel("m")
-        ax.set_title(f"{c.dataset}/{c.clip.name}", fontsize=9, loc="left")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
+        ax.set_ylim(min(-1.0, float(foot_cm.min()) - 1.0), max(6.0, float(foot_cm.max()) + 1.0))
+        ax.set_ylabel("cm")
+        root = ax.twinx()
+        root.plot(t, c.clip.root_pos[:, 2], color="tab:gray", ls="--", label="root height (m)")
+        root.set_ylabel("m")
+        title = c.clip.name if c.clip.synthetic else f"{c.dataset}/{c.clip.name}"
+        ax.set_title(title, fontsize=9, loc="left")
+    handles = axes[0, 0].get_legend_handles_labels()[0] + root.get_legend_handles_labels()[0]
+    fig.legend(handles=handles, loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("s")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(path, dpi=90)
     plt.close(fig)

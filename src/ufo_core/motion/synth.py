@@ -47,9 +47,9 @@ _W_TORSO_ROT, _W_TWIST_ROT = 1e2, 1e3
 _W_HAND_POS = 1e3
 # Pull of every control joint towards its default position: resolves the redundancy (arms without a hand
 # task, waist, wrists) the same way on every frame, which is what keeps the clips smooth.
-_W_POSTURE = 0.03
+_POSTURE_GAIN = 1.0
 # Levenberg-Marquardt damping of each step: keeps steps finite near singular poses (straight knees).
-_DAMPING = 1e-3
+_DAMPING = 1
 _MAX_STEP = 0.25  # radians (or metres) per iteration, largest component
 _TOLERANCE = 1e-7
 _FIRST_FRAME_ITERATIONS, _FRAME_ITERATIONS = 100, 30
@@ -163,7 +163,7 @@ def _plan_arm_raise(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
     elevation = np.deg2rad(60.0)
     direction = np.cos(elevation) * rig.forward + np.sin(elevation) * rig.up
     for role, out in (("left_hand", plan.left_hand), ("right_hand", plan.right_hand)):
-        top = 0.85 * rig.reach[role] * direction
+        top = 0.65 * rig.reach[role] * direction
         out[:] = rig.shoulders[role] + _arc(rig.pos[role] - rig.shoulders[role], np.tile(top, (len(t), 1)), lift)
     return plan
 
@@ -178,7 +178,7 @@ def _plan_wave(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
     window = np.clip((u - start) / (end - start), 0.0, 1.0)
     waves = max(1, round(1.25 * (end - start) * duration))
     swing = 0.4 * np.sin(2.0 * np.pi * waves * window) * np.sin(np.pi * window)
-    hand = 0.85 * rig.reach["right_hand"] * rotations.rotate(
+    hand = 0.65 * rig.reach["right_hand"] * rotations.rotate(
         rotations.from_axis_angle(swing[:, None] * rig.forward), np.broadcast_to(up, (len(t), 3)))
     shoulder = rig.shoulders["right_hand"]
     plan.right_hand[:] = shoulder + _arc(rig.pos["right_hand"] - shoulder, hand, raise_)
@@ -358,7 +358,7 @@ class _Solver:
         self.qpos = qpos.copy()
         self.jacp, self.jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         self.step = np.zeros(m.nv)
-        self.regulariser = np.diag(np.where(np.arange(len(self.dofs)) >= 6, _W_POSTURE, 0.0) + _DAMPING)
+        self.damping = _DAMPING * np.eye(len(self.dofs))
 
     def solve(self, targets: list[_Target], iterations: int) -> np.ndarray:
         m, d, n = self.model, self.data, len(self.dofs)
@@ -386,10 +386,9 @@ class _Solver:
                     weight[row:row + 3] = target.w_rot
                     row += 3
             weighted = jac.T * weight
-            hessian = weighted @ jac + self.regulariser
-            gradient = weighted @ error
-            gradient[self.joints] += _W_POSTURE * (self.default - self.qpos[self.qpos_addr])
-            delta = np.linalg.solve(hessian, gradient)
+            posture = np.zeros(n)
+            posture[self.joints] = _POSTURE_GAIN * (self.default - self.qpos[self.qpos_addr])
+            delta = posture + np.linalg.solve(weighted @ jac + self.damping, weighted @ (error - jac @ posture))
             largest = float(np.max(np.abs(delta)))
             if largest > _MAX_STEP:
                 delta *= _MAX_STEP / largest

@@ -20,6 +20,7 @@ import yaml
 from ufo_core.config import atomic_write_text
 from ufo_core.errors import ConfigError
 from ufo_core.robot.model import RobotModel
+from ufo_core.robot.simplify import collision_geoms
 from ufo_core.robot.spec import ExtendedBody, JointSpec, KeyBodies, MjcfSource, RobotSpec
 
 #: Keyframes whose pose is taken as the default (standing) pose, by priority (case-insensitive).
@@ -128,15 +129,16 @@ def format_summary(summary: ModelSummary) -> str:
                [(a.name, a.kind, a.joint, rng(a.ctrlrange), rng(a.forcerange), f"{a.gear:.4g}")
                 for a in summary.actuators]),
         _table("geoms", ("name", "body", "type", "contype", "conaffinity", "group", "class"),
-               [(g.name, g.body, g.type, str(g.contype), str(g.conaffinity), str(g.group), g.default_class)
-                for g in summary.geoms]),
+               [(g.name or f"#{i}", g.body, g.type, str(g.contype), str(g.conaffinity), str(g.group), g.default_class)
+                for i, g in enumerate(summary.geoms)]),
     ]
     return "\n\n".join(parts)
 
 
 def _table(title: str, headers: tuple[str, ...], rows: list[tuple[str, ...]]) -> str:
     widths = [max([len(h), *(len(r[i]) for r in rows)]) for i, h in enumerate(headers)]
-    lines = [f"{title} ({len(rows)})", "  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True))]
+    lines = [f"{title} ({len(rows)})",
+             "  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True)).rstrip()]
     lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     return "\n".join(lines)
 
@@ -159,9 +161,10 @@ def _summarise(path: Path, spec: mujoco.MjSpec, m: mujoco.MjModel) -> ModelSumma
                         damping=float(m.dof_damping[m.jnt_dofadr[j]]),
                         actuator_force_range=_range(m.jnt_actfrclimited[j], m.jnt_actfrcrange[j]))
               for j in range(m.njnt)]
-    bodies = [BodyInfo(name=m.body(b).name, parent=m.body(m.body_parentid[b]).name, mass=float(m.body_mass[b]))
-              for b in range(1, m.nbody)]
-    actuators = [ActuatorInfo(name=m.actuator(a).name, kind=_actuator_kind(m, a), joint=_actuator_target(m, a),
+    bodies = [BodyInfo(name=m.body(b).name, parent=m.body(m.body_parentid[b]).name,
+                       mass=float(m.body_mass[b])) for b in range(1, m.nbody)]
+    actuators = [ActuatorInfo(name=m.actuator(a).name, kind=_actuator_kind(m, a),
+                              joint=_actuator_target(m, a),
                               ctrlrange=_range(m.actuator_ctrllimited[a], m.actuator_ctrlrange[a]),
                               forcerange=_range(m.actuator_forcelimited[a], m.actuator_forcerange[a]),
                               gear=float(m.actuator_gear[a, 0]))
@@ -172,9 +175,8 @@ def _summarise(path: Path, spec: mujoco.MjSpec, m: mujoco.MjModel) -> ModelSumma
                       conaffinity=int(m.geom_conaffinity[g]), group=int(m.geom_group[g]),
                       default_class=classes.get(g, "main"))
              for g in range(m.ngeom)]
-    collision = sum(1 for g in range(m.ngeom) if m.geom_contype[g] or m.geom_conaffinity[g])
     counts = {"nq": m.nq, "nv": m.nv, "nu": m.nu, "bodies": m.nbody - 1, "joints": m.njnt, "geoms": m.ngeom,
-              "collision geoms": collision, "meshes": m.nmesh, "keyframes": m.nkey}
+              "collision geoms": len(collision_geoms(m)), "meshes": m.nmesh, "keyframes": m.nkey}
     keyframes = [m.key(k).name for k in range(m.nkey)]
     return ModelSummary(source=path, joints=joints, bodies=bodies, actuators=actuators, geoms=geoms,
                         keyframes=keyframes, counts=counts)
@@ -209,7 +211,8 @@ def _actuator_target(m: mujoco.MjModel, a: int) -> str:
     target = int(m.actuator_trnid[a, 0])
     if trn == mujoco.mjtTrn.mjTRN_JOINT:
         return m.joint(target).name
-    obj = {mujoco.mjtTrn.mjTRN_TENDON: mujoco.mjtObj.mjOBJ_TENDON, mujoco.mjtTrn.mjTRN_SITE: mujoco.mjtObj.mjOBJ_SITE,
+    obj = {mujoco.mjtTrn.mjTRN_TENDON: mujoco.mjtObj.mjOBJ_TENDON,
+           mujoco.mjtTrn.mjTRN_SITE: mujoco.mjtObj.mjOBJ_SITE,
            mujoco.mjtTrn.mjTRN_BODY: mujoco.mjtObj.mjOBJ_BODY}.get(trn)
     name = mujoco.mj_id2name(m, obj, target) if obj is not None and target >= 0 else None
     return f"{trn.name.removeprefix('mjTRN_').lower()}:{name or target}"
@@ -252,12 +255,11 @@ def draft_spec(mjcf_path: Path, name: str) -> tuple[RobotSpec, list[str]]:
         height = float(key[m.jnt_qposadr[root_joint] + 2])
     else:
         height = _standing_height(m, root_joint, joint_ids, joints, feet, warnings)
-        warnings.append(f"standing_height {height:.3f} m puts the feet's lowest collision geometry at z = 0 in "
-                        "the default pose; check it")
 
     spec = RobotSpec(
         name=name,
-        description=f"Draft from {path.name}" + (f" (default pose: keyframe '{key_name}')" if key_name else ""),
+        description=f"Draft from {path.name}" + (f", default pose: keyframe '{key_name}'"
+                                                  if key_name else ""),
         mjcf=MjcfSource(path=str(path)),
         root_joint=m.joint(root_joint).name,
         joints=joints,
@@ -370,7 +372,7 @@ def _warn_joints(warnings: list[str], joints: list[JointSpec], m: mujoco.MjModel
 
 # ---------------------------------------------------------------------- key bodies
 def _tokens(name: str) -> list[str]:
-    """Lowercase name tokens, split at non-alphanumerics, digits and camelCase ("LeftFoot2" -> left, foot, 2)."""
+    """Lowercase name tokens, split at non-alphanumerics, digits and camelCase: "LeftFoot2" -> left foot 2."""
     return [t.lower() for t in re.findall(r"[A-Z]+(?![a-z])|[A-Z]?[a-z]+|\d+", name)]
 
 
@@ -385,8 +387,9 @@ def _side(name: str) -> str | None:
     return "left" if left and not right else "right" if right and not left else None
 
 
-def _guess_key_bodies(m: mujoco.MjModel, root: int, warnings: list[str]) -> tuple[KeyBodies, list[ExtendedBody]]:
-    """Key bodies from name tokens. Torso: the shallowest body named like TORSO_TOKENS (in priority order);
+def _guess_key_bodies(m: mujoco.MjModel, root: int,
+                      warnings: list[str]) -> tuple[KeyBodies, list[ExtendedBody]]:
+    """Key bodies from name tokens. Torso: the heaviest body named like TORSO_TOKENS (in priority order);
     head: the most distal head/neck body, else a virtual body above the torso; feet and hands: the most
     distal body per side named like FOOT_TOKENS / HAND_TOKENS. "Most distal": the one matching body with no
     matching descendant, or, when several branches match (fingers, toes), their deepest common ancestor."""
@@ -394,23 +397,22 @@ def _guess_key_bodies(m: mujoco.MjModel, root: int, warnings: list[str]) -> tupl
     unsided = [b for b in names if _side(names[b]) is None]
     root_name = names[root]
 
-    torso = next(([b for b in unsided if _has_token(_tokens(names[b]), (kw,))] for kw in TORSO_TOKENS
-                  if any(_has_token(_tokens(names[b]), (kw,)) for b in unsided)), [])
+    torso = _first_matching(unsided, names, TORSO_TOKENS)
     if torso:
-        torso_name = names[min(torso, key=lambda b: (_depth(m, b), b))]
+        torso_name = names[max(torso, key=lambda b: m.body_mass[b])]
     else:
         torso_name = root_name
         warnings.append(f"no body named like {'/'.join(TORSO_TOKENS)}: key_bodies.torso is the root "
                         f"'{root_name}'")
 
     extended: list[ExtendedBody] = []
-    head = next(([b for b in unsided if _has_token(_tokens(names[b]), (kw,))] for kw in HEAD_TOKENS
-                 if any(_has_token(_tokens(names[b]), (kw,)) for b in unsided)), [])
+    head = _first_matching(unsided, names, HEAD_TOKENS)
     if head:
         head_name = names[_most_distal(m, head, "head", warnings)]
     else:
         head_name = "head" if "head" not in names.values() else "head_virtual"
-        extended.append(ExtendedBody(name=head_name, parent=torso_name, offset=[0.0, 0.0, VIRTUAL_HEAD_OFFSET]))
+        offset = [0.0, 0.0, VIRTUAL_HEAD_OFFSET]
+        extended.append(ExtendedBody(name=head_name, parent=torso_name, offset=offset))
         warnings.append(f"no head or neck body: key_bodies.head is an extended body '{head_name}' "
                         f"{VIRTUAL_HEAD_OFFSET} m above '{torso_name}'; adjust the offset")
 
@@ -423,9 +425,20 @@ def _guess_key_bodies(m: mujoco.MjModel, root: int, warnings: list[str]) -> tupl
         return names[_most_distal(m, found, f"{side}_{role}", warnings)]
 
     bodies = KeyBodies(root=root_name, torso=torso_name, head=head_name,
-                       left_foot=sided(FOOT_TOKENS, "foot", "left"), right_foot=sided(FOOT_TOKENS, "foot", "right"),
-                       left_hand=sided(HAND_TOKENS, "hand", "left"), right_hand=sided(HAND_TOKENS, "hand", "right"))
+                       left_foot=sided(FOOT_TOKENS, "foot", "left"),
+                       right_foot=sided(FOOT_TOKENS, "foot", "right"),
+                       left_hand=sided(HAND_TOKENS, "hand", "left"),
+                       right_hand=sided(HAND_TOKENS, "hand", "right"))
     return bodies, extended
+
+
+def _first_matching(bodies: list[int], names: dict[int, str], keywords: tuple[str, ...]) -> list[int]:
+    """Bodies matching the first keyword (in priority order) that any body matches."""
+    for keyword in keywords:
+        found = [b for b in bodies if _has_token(_tokens(names[b]), (keyword,))]
+        if found:
+            return found
+    return []
 
 
 def _ancestors(m: mujoco.MjModel, b: int) -> list[int]:
@@ -463,7 +476,8 @@ def _most_distal(m: mujoco.MjModel, candidates: list[int], role: str, warnings: 
 # ---------------------------------------------------------------------- standing height
 def _standing_height(m: mujoco.MjModel, root_joint: int, joint_ids: list[int], joints: list[JointSpec],
                      feet: list[str], warnings: list[str]) -> float:
-    """Root height that puts the lowest collision geometry of the feet (or of their subtrees) at z = 0."""
+    """Root height that puts the lowest collision geometry of the feet (and their subtrees) at z = 0 in the
+    default pose; the feet's visual geometry stands in when they have no colliders."""
     data = mujoco.MjData(m)
     data.qpos[:] = m.qpos0
     adr = m.jnt_qposadr[root_joint]
@@ -472,19 +486,20 @@ def _standing_height(m: mujoco.MjModel, root_joint: int, joint_ids: list[int], j
         data.qpos[m.jnt_qposadr[j]] = spec.default_pos
     mujoco.mj_kinematics(m, data)
     feet_ids = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f) for f in feet}
-    colliders = [g for g in range(m.ngeom) if (m.geom_contype[g] or m.geom_conaffinity[g])
-                 and set(_ancestors(m, int(m.geom_bodyid[g]))) & feet_ids
-                 and m.geom_type[g] not in (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_HFIELD)]
-    if not colliders:
-        colliders = [g for g in range(m.ngeom) if (m.geom_contype[g] or m.geom_conaffinity[g])
-                     and m.geom_bodyid[g] > 0]
-        warnings.append(f"the feet {feet} have no collision geoms: standing_height uses the lowest collision "
-                        "geom of the whole robot")
-    lowest = min((_lowest_z(m, data, g) for g in colliders), default=None)
-    if lowest is None or lowest >= 0:
-        warnings.append("could not derive standing_height from collision geometry: placeholder 1.0 m")
+    unbounded = (mujoco.mjtGeom.mjGEOM_PLANE, mujoco.mjtGeom.mjGEOM_HFIELD)
+    on_feet = [g for g in range(m.ngeom) if set(_ancestors(m, int(m.geom_bodyid[g]))) & feet_ids
+               and m.geom_type[g] not in unbounded]
+    colliders = collision_geoms(m)
+    used = [g for g in on_feet if g in colliders] or on_feet
+    lowest = min((_lowest_z(m, data, g) for g in used), default=0.0)
+    if lowest >= 0:
+        warnings.append(f"no geometry below the root on the feet {feet}: standing_height is a placeholder "
+                        "(1.0 m)")
         return 1.0
-    return -lowest
+    what = "collision geometry" if any(g in colliders for g in used) else "(visual, no colliders) geometry"
+    warnings.append(f"standing_height {-lowest:.3f} m puts the feet's lowest {what} at z = 0 in the default "
+                    "pose; check it")
+    return float(-lowest)
 
 
 def _lowest_z(m: mujoco.MjModel, data: mujoco.MjData, g: int) -> float:

@@ -192,13 +192,12 @@ def simplify_collisions(mjcf_path: Path, *, keep_visuals: bool = False) -> Simpl
     xml_before = spec.to_xml()
     _make_asset_dirs_absolute(spec)
     geoms = _spec_geoms_by_id(spec, original, path)
-    paired = {name for p in spec.pairs for name in (p.geomname1, p.geomname2)}
+    colliders = collision_geoms(original)
 
     _freeze_inertias(spec, original)
     fits: list[FittedGeom] = []
     for gid, geom in enumerate(geoms):
-        collides = bool(original.geom_contype[gid] or original.geom_conaffinity[gid]) or geom.name in paired
-        if not collides:
+        if gid not in colliders:
             if not keep_visuals:
                 spec.delete(geom)
         elif original.geom_type[gid] == _MESH:
@@ -218,8 +217,7 @@ def simplify_collisions(mjcf_path: Path, *, keep_visuals: bool = False) -> Simpl
     xml = spec.to_xml()
     report = SimplifyReport(
         geom_types_before=_type_counts(original), geom_types_after=_type_counts(model),
-        collision_geoms_before=_collision_count(original, paired),
-        collision_geoms_after=_collision_count(model, paired),
+        collision_geoms_before=len(colliders), collision_geoms_after=len(collision_geoms(model)),
         model_bytes_before=int(original.nbuffer), model_bytes_after=int(model.nbuffer),
         xml_bytes_before=len(xml_before.encode()), xml_bytes_after=len(xml.encode()), fits=fits)
     return SimplifiedModel(model=model, xml=xml, report=report, source=path)
@@ -317,6 +315,7 @@ def _type_counts(model: mujoco.MjModel) -> dict[str, int]:
     return dict(sorted(Counter(_type_name(t) for t in model.geom_type).items()))
 
 
-def _collision_count(model: mujoco.MjModel, paired: set[str]) -> int:
-    return sum(1 for g in range(model.ngeom)
-               if model.geom_contype[g] or model.geom_conaffinity[g] or model.geom(g).name in paired)
+def collision_geoms(model: mujoco.MjModel) -> set[int]:
+    """Geoms that can touch something: nonzero contype or conaffinity, or part of an explicit contact pair."""
+    paired = {int(g) for g in (*model.pair_geom1, *model.pair_geom2)}
+    return {g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]} | paired
