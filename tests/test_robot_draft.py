@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -25,9 +26,9 @@ K1_PATH = Path("/work/shared/robots/booster_k1/K1_22dof.xml")
 K1_JOINTS = [
     "AAHead_yaw", "Head_pitch", "ALeft_Shoulder_Pitch", "Left_Shoulder_Roll", "Left_Elbow_Pitch",
     "Left_Elbow_Yaw", "ARight_Shoulder_Pitch", "Right_Shoulder_Roll", "Right_Elbow_Pitch", "Right_Elbow_Yaw",
-    "Left_Hip_Pitch", "Left_Hip_Roll", "Left_Hip_Yaw", "Left_Knee_Pitch", "Left_Ankle_Pitch", "Left_Ankle_Roll",
-    "Right_Hip_Pitch", "Right_Hip_Roll", "Right_Hip_Yaw", "Right_Knee_Pitch", "Right_Ankle_Pitch",
-    "Right_Ankle_Roll",
+    "Left_Hip_Pitch", "Left_Hip_Roll", "Left_Hip_Yaw", "Left_Knee_Pitch", "Left_Ankle_Pitch",
+    "Left_Ankle_Roll", "Right_Hip_Pitch", "Right_Hip_Roll", "Right_Hip_Yaw", "Right_Knee_Pitch",
+    "Right_Ankle_Pitch", "Right_Ankle_Roll",
 ]
 
 
@@ -108,10 +109,13 @@ def test_k1_draft(k1_draft):
     data.qpos[:] = robot.default_qpos()
     mujoco.mj_kinematics(m, data)
     foot_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in spec.contact_bodies]
-    lowest = min(
-        (data.geom_xpos[g] + data.geom_xmat[g].reshape(3, 3) @ (np.array([sx, sy, sz]) * m.geom_size[g]))[2]
-        for g in range(m.ngeom) if m.geom_bodyid[g] in foot_ids and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX
-        for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1))
+    boxes = [g for g in range(m.ngeom)
+             if m.geom_bodyid[g] in foot_ids and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX]
+    assert len(boxes) == 2
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+    world = [data.geom_xpos[g] + (corners * m.geom_size[g]) @ data.geom_xmat[g].reshape(3, 3).T
+             for g in boxes]
+    lowest = min(w[:, 2].min() for w in world)
     assert lowest == pytest.approx(0.0, abs=1e-9)
 
 
@@ -140,7 +144,7 @@ def test_inspect_and_format(g1_path):
 # ---------------------------------------------------------------------- synthetic models
 def _write(tmp_path: Path, body: str, extra: str = "") -> Path:
     path = tmp_path / "robot.xml"
-    path.write_text(f"<mujoco><worldbody>{body}</worldbody>{extra}</mujoco>")
+    path.write_text(f'<mujoco><compiler angle="radian"/><worldbody>{body}</worldbody>{extra}</mujoco>')
     return path
 
 
@@ -152,6 +156,7 @@ def _side(prefix: str, y: float) -> str:
         <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.03"/>
         <body name="{prefix}knee" pos="0 0 -0.3">
           <joint name="{prefix}knee_joint" axis="0 1 0" range="0.2 2"/>
+          <geom type="capsule" fromto="0 0 0 0 0 -0.3" size="0.025"/>
           <body name="{prefix}Foot" pos="0 0 -0.3">
             <joint name="{prefix}ankle_roll" axis="1 0 0" range="-0.5 0.5"/>
             <geom type="sphere" size="0.04" pos="0 0 -0.02"/>
@@ -176,7 +181,9 @@ def _humanoid(free: bool = True) -> str:
     <body name="base" pos="0 0 2">
       {'<freejoint name="root"/>' if free else ''}
       <geom type="box" size="0.1 0.1 0.1"/>
-      <body name="Chest" pos="0 0 0.2"><joint name="spine" axis="0 0 1"/><geom type="sphere" size="0.1"/></body>
+      <body name="Chest" pos="0 0 0.2">
+        <joint name="spine" axis="0 0 1"/><geom type="sphere" size="0.1"/>
+      </body>
       {_side("L_", 0.1)}
       {_side("right_", -0.1)}
     </body>"""
@@ -205,9 +212,9 @@ def test_synthetic_without_actuators_or_armature(tmp_path):
     assert spec.ankle_roll_joints == ["L_ankle_roll", "right_ankle_roll"]
     assert set(spec.undesired_contact_bodies) == {"L_hip", "right_hip", "L_shoulder", "right_shoulder"}
 
-    # FK: the knee is bent 0.2 rad, so the foot sphere (colliders only; the big one is visual) sits at
-    # 0.1 + 0.3 + 0.3·cos(0.2) + 0.02 + 0.04 below the root
-    expected = 0.1 + 0.3 + 0.3 * math.cos(0.2) + 0.02 + 0.04
+    # FK: the knee is bent 0.2 rad, so the foot sphere (the collider; the big sphere is visual only) has its
+    # lowest point 0.1 + 0.3 + (0.3 + 0.02)·cos(0.2) + 0.04 below the root
+    expected = 0.1 + 0.3 + 0.32 * math.cos(0.2) + 0.04
     assert spec.standing_height == pytest.approx(expected, abs=1e-9)
     RobotModel.load(spec)
 

@@ -90,8 +90,7 @@ class MotionCache:
         for i, c in enumerate(clips):
             arrays.update({f"{i}/root_pos": c.clip.root_pos, f"{i}/root_quat": c.clip.root_quat,
                            f"{i}/joint_pos": c.clip.joint_pos,
-                           # body poses are derived data for observations: float32 halves the entry
-                           f"{i}/body_pos": c.bodies.pos.astype(np.float32),
+                           f"{i}/body_pos": c.bodies.pos.astype(np.float32),  # float32: half the size
                            f"{i}/body_quat": c.bodies.quat.astype(np.float32),
                            f"{i}/foot_z": c.bodies.foot_z})
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")

@@ -19,7 +19,7 @@ class RawMotion:
     """Arrays as a reader found them, before validation.
 
     `joint_names` is None when the file has no names (columns are then in the robot's control order).
-    `row_offset` is the 1-based file row of frame 0 for text formats (None for binary ones); `labels` maps
+    `rows` holds the 1-based file row of each frame for text formats (None for binary ones); `labels` maps
     each array to per-column labels so validation errors can name the offending column.
     """
 
@@ -31,16 +31,16 @@ class RawMotion:
     fps: float | None
     joint_names: list[str] | None = None
     time: np.ndarray | None = None
-    row_offset: int | None = None
+    rows: np.ndarray | None = None
     labels: dict[str, list[str]] = field(default_factory=dict)
 
     def where(self, array: str, frame: int, column: int) -> tuple[int | None, str]:
         """(row, column label) of an element, for error messages."""
         labels = self.labels.get(array)
         label = labels[column] if labels and column < len(labels) else f"{array}[{column}]"
-        if self.row_offset is None:
+        if self.rows is None:
             return None, f"{label} at frame {frame}"
-        return self.row_offset + frame, label
+        return int(self.rows[frame]), label
 
 
 @dataclass(frozen=True)

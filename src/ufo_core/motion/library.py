@@ -22,7 +22,7 @@ from ufo_core.motion.cache import (
     robot_fingerprint,
 )
 from ufo_core.motion.clip import MotionClip
-from ufo_core.motion.kinematics import forward_kinematics
+from ufo_core.motion.kinematics import BodyTrajectory, forward_kinematics
 from ufo_core.motion.manifest import ClipRecord, DatasetEntry, Manifest
 from ufo_core.motion.resample import resample
 from ufo_core.motion.validate import ClipReport, conform
@@ -52,9 +52,12 @@ class LibraryClip:
 
 
 def import_clip(clip: MotionClip, report: ClipReport, robot: RobotModel, control_hz: float) -> ImportedClip:
-    """Resample a validated clip to the control rate and add its forward kinematics."""
+    """Resample a validated clip to the control rate and add its forward kinematics. Body poses are derived
+    data for observations and are kept in float32, as in the cache, so a cold and a warm import agree."""
     at_rate = resample(clip, control_hz)
-    return ImportedClip(clip=at_rate, bodies=forward_kinematics(robot, at_rate), report=report)
+    fk = forward_kinematics(robot, at_rate)
+    bodies = BodyTrajectory(pos=fk.pos.astype(np.float32), quat=fk.quat.astype(np.float32), foot_z=fk.foot_z)
+    return ImportedClip(clip=at_rate, bodies=bodies, report=report)
 
 
 def import_file(path: Path, robot: RobotModel, *, source, fps: float | None, control_hz: float,

@@ -47,9 +47,9 @@ _W_TORSO_ROT, _W_TWIST_ROT = 1e2, 1e3
 _W_HAND_POS = 1e3
 # Pull of every control joint towards its default position: resolves the redundancy (arms without a hand
 # task, waist, wrists) the same way on every frame, which is what keeps the clips smooth.
-_POSTURE_GAIN = 1.0
+_POSTURE_GAIN = 0.5
 # Levenberg-Marquardt damping of each step: keeps steps finite near singular poses (straight knees).
-_DAMPING = 1
+_DAMPING = 0.1
 _MAX_STEP = 0.25  # radians (or metres) per iteration, largest component
 _TOLERANCE = 1e-7
 _FIRST_FRAME_ITERATIONS, _FRAME_ITERATIONS = 100, 30
@@ -176,7 +176,7 @@ def _plan_wave(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
     raise_, start, end = _plateau(u, 0.25, 0.8), 0.25, 0.8
     up = _unit(0.3 * rig.forward - 0.4 * rig.left + rig.up)  # a little forward and outward of the shoulder
     window = np.clip((u - start) / (end - start), 0.0, 1.0)
-    waves = max(1, round(1.25 * (end - start) * duration))
+    waves = max(1, round(1.0 * (end - start) * duration))
     swing = 0.4 * np.sin(2.0 * np.pi * waves * window) * np.sin(np.pi * window)
     hand = 0.65 * rig.reach["right_hand"] * rotations.rotate(
         rotations.from_axis_angle(swing[:, None] * rig.forward), np.broadcast_to(up, (len(t), 3)))
@@ -336,6 +336,8 @@ def _track(rig: _Rig, plan: _Plan) -> np.ndarray:
         targets += [_Target(p[role], hand[i], w_pos=_W_HAND_POS)
                     for role, hand in (("left_hand", plan.left_hand), ("right_hand", plan.right_hand))
                     if not np.isnan(hand[i, 0])]
+        if i >= 2:
+            solver.predict(out[i - 2])
         out[i] = solver.solve(targets, _FIRST_FRAME_ITERATIONS if i == 0 else _FRAME_ITERATIONS)
     return out
 
@@ -359,6 +361,13 @@ class _Solver:
         self.jacp, self.jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         self.step = np.zeros(m.nv)
         self.damping = _DAMPING * np.eye(len(self.dofs))
+
+    def predict(self, previous: np.ndarray) -> None:
+        """Warm start: extrapolate the motion from the previous answer to the current one."""
+        velocity = np.zeros(self.model.nv)
+        mujoco.mj_differentiatePos(self.model, velocity, 1.0, previous, self.qpos)
+        mujoco.mj_integratePos(self.model, self.qpos, velocity, 1.0)
+        self.qpos[self.qpos_addr] = np.clip(self.qpos[self.qpos_addr], self.lower, self.upper)
 
     def solve(self, targets: list[_Target], iterations: int) -> np.ndarray:
         m, d, n = self.model, self.data, len(self.dofs)

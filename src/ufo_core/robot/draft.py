@@ -96,6 +96,8 @@ class GeomInfo:
 
 @dataclass(frozen=True)
 class ModelSummary:
+    """The compiled MJCF's joints, bodies, actuators and geoms in model order, plus element counts."""
+
     source: Path
     joints: list[JointInfo]
     bodies: list[BodyInfo]
@@ -106,7 +108,7 @@ class ModelSummary:
 
 
 def inspect_model(mjcf_path: Path) -> ModelSummary:
-    """What the MJCF declares, as plain data (for `ufo robot inspect` and for drafting a spec)."""
+    """What the MJCF declares, as plain data: what `ufo robot inspect` shows before a spec is drafted."""
     path, spec, model = _load(mjcf_path)
     return _summarise(path, spec, model)
 
@@ -129,8 +131,8 @@ def format_summary(summary: ModelSummary) -> str:
                [(a.name, a.kind, a.joint, rng(a.ctrlrange), rng(a.forcerange), f"{a.gear:.4g}")
                 for a in summary.actuators]),
         _table("geoms", ("name", "body", "type", "contype", "conaffinity", "group", "class"),
-               [(g.name or f"#{i}", g.body, g.type, str(g.contype), str(g.conaffinity), str(g.group), g.default_class)
-                for i, g in enumerate(summary.geoms)]),
+               [(g.name or f"#{i}", g.body, g.type, str(g.contype), str(g.conaffinity), str(g.group),
+                 g.default_class) for i, g in enumerate(summary.geoms)]),
     ]
     return "\n\n".join(parts)
 

@@ -14,7 +14,9 @@ Fitting rule (in the mesh's compiled frame, where MuJoCo stores its vertices):
   second ≤ 2 × the third (a round-ish cross-section; a flat elongated plate is better served by a box).
   Radius = 95th percentile of the vertices' distance to the axis: a capsule has one radius along its whole
   length, so taking the maximum would let one flange or bolt head inflate the entire link and create
-  spurious contacts with its neighbours. The caps end at the trimmed extremes of the axis extent.
+  spurious contacts with its neighbours. Half-length = the shortest that holds 98 % of the vertices within
+  that radius (caps included), so the capsule ends where the link does instead of poking into the next one.
+  A rod-like mesh whose capsule still holds fewer than 90 % of its vertices (an L-shaped bracket) gets a box.
 * Otherwise an oriented box spanning the trimmed extents. PCA axes are ill-defined when the spread is
   nearly isotropic (a cube), so the mesh's own frame is tried too and the smaller box wins.
 """
@@ -120,11 +122,18 @@ class SimplifiedModel:
 
     def write(self, directory: Path, filename: str | None = None) -> Path:
         """Save the MJCF into `directory` (default name `<source stem>_simplified.xml`) and return its path.
-        Without kept visuals it references no mesh file, so it loads from anywhere."""
+        Without kept visuals it references no mesh file; kept visual meshes are found through an absolute
+        meshdir pointing at the original model's folder. Either way it loads from any folder."""
         directory.mkdir(parents=True, exist_ok=True)
         path = directory / (filename or f"{self.source.stem}_simplified.xml")
         path.write_text(self.xml)
         return path
+
+
+def collision_geoms(model: mujoco.MjModel) -> set[int]:
+    """Geoms that can touch something: nonzero contype or conaffinity, or part of an explicit contact pair."""
+    paired = {int(g) for g in (*model.pair_geom1, *model.pair_geom2)}
+    return {g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]} | paired
 
 
 def fit_primitive(vertices: np.ndarray) -> Primitive:
@@ -313,9 +322,3 @@ def _type_name(geom_type: int) -> str:
 
 def _type_counts(model: mujoco.MjModel) -> dict[str, int]:
     return dict(sorted(Counter(_type_name(t) for t in model.geom_type).items()))
-
-
-def collision_geoms(model: mujoco.MjModel) -> set[int]:
-    """Geoms that can touch something: nonzero contype or conaffinity, or part of an explicit contact pair."""
-    paired = {int(g) for g in (*model.pair_geom1, *model.pair_geom2)}
-    return {g for g in range(model.ngeom) if model.geom_contype[g] or model.geom_conaffinity[g]} | paired

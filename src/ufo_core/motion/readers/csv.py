@@ -37,7 +37,7 @@ class CsvSource:
             raise MotionDataError(path, "file is empty")
         header = _header(lines[first])
         data_start = first + (1 if header else 0)
-        table = _parse(path, lines, data_start)
+        table, rows = _parse(path, lines, data_start)
         if header is not None and len(header) != table.shape[1]:
             raise MotionDataError(path, f"header has {len(header)} names but rows have {table.shape[1]} values",
                                   row=first + 1)
@@ -48,7 +48,7 @@ class CsvSource:
             name=path.stem, path=path,
             root_pos=table[:, layout["root_pos"]], root_quat=table[:, layout["root_quat"]],
             joint_pos=table[:, layout["joints"]], joint_names=layout["joint_names"],
-            fps=fps, time=time, row_offset=data_start + 1,
+            fps=fps, time=time, rows=rows,
             labels={"root_pos": [labels[i] for i in layout["root_pos"]],
                     "root_quat": [labels[i] for i in layout["root_quat"]],
                     "joint_pos": [labels[i] for i in layout["joints"]]},
@@ -64,16 +64,17 @@ def _header(line: str) -> list[str] | None:
     return None
 
 
-def _parse(path: Path, lines: list[str], start: int) -> np.ndarray:
-    rows = [line for line in lines[start:] if line.strip()]
-    if not rows:
+def _parse(path: Path, lines: list[str], start: int) -> tuple[np.ndarray, np.ndarray]:
+    """The numeric table and the 1-based file row of each of its rows (blank lines are skipped)."""
+    numbers = np.array([i + 1 for i in range(start, len(lines)) if lines[i].strip()], dtype=int)
+    if numbers.size == 0:
         raise MotionDataError(path, "no data rows")
     try:
-        table = np.loadtxt(rows, delimiter=",", dtype=np.float64, ndmin=2)
+        table = np.loadtxt([lines[i - 1] for i in numbers], delimiter=",", dtype=np.float64, ndmin=2)
     except ValueError:
         _diagnose(path, lines, start)
         raise
-    return table
+    return table, numbers
 
 
 def _diagnose(path: Path, lines: list[str], start: int) -> None:
