@@ -39,7 +39,8 @@ def main() -> None:
     finally:
         shutil.rmtree(cache_dir, ignore_errors=True)
     frames = sum(c.clip.num_frames for c in library.clips)
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    cpu = platform.processor() or platform.machine()
+    machine = f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
     line = (f"| LAFAN1 G1 import, 40 clips → {frames} frames at 50 Hz | {machine} | cold {cold:.1f} s | "
             f"from cache {warm:.2f} s | cache {size / 1e6:.0f} MB |")
     print(line)

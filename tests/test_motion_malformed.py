@@ -97,7 +97,7 @@ def expect_error(path: Path, robot: RobotModel, cache_dir: Path, *words: str, so
     return err
 
 
-# ---------------------------------------------------------------------------------------------- CSV layout
+# --------------------------------------------------------------------------------------------- CSV layout
 
 
 def test_headerless_wrong_column_count(tmp_path, rows, robot, cache_dir):
@@ -160,7 +160,7 @@ def test_duplicate_column_names(tmp_path, rows, robot, cache_dir):
     expect_error(path, robot, cache_dir, "duplicate column names", names[0])
 
 
-# ---------------------------------------------------------------------------------------------- cell values
+# -------------------------------------------------------------------------------------------- cell values
 
 
 def test_nan_names_row_and_column(tmp_path, rows, robot, cache_dir):
@@ -206,7 +206,7 @@ def test_only_one_frame(tmp_path, rows, robot, cache_dir):
     expect_error(path, robot, cache_dir, "1 frame", "at least 2")
 
 
-# ---------------------------------------------------------------------------------------------- frame rate / time
+# -------------------------------------------------------------------------------------- frame rate / time
 
 
 def test_headerless_csv_without_fps_asks_for_fps(tmp_path, rows, robot, cache_dir):
@@ -237,7 +237,7 @@ def test_decreasing_time(tmp_path, rows, robot, cache_dir):
     assert err.row == 22
 
 
-# ---------------------------------------------------------------------------------------------- joint names
+# -------------------------------------------------------------------------------------------- joint names
 
 
 def test_header_with_unknown_joint(tmp_path, rows, robot, cache_dir):
@@ -262,7 +262,7 @@ def test_header_two_columns_for_one_joint(tmp_path, rows, robot, cache_dir):
     expect_error(path, robot, cache_dir, "same joint", "left_hip_pitch_joint", fps=None)
 
 
-# ---------------------------------------------------------------------------------------------- unknown format
+# ----------------------------------------------------------------------------------------- unknown format
 
 
 @pytest.mark.parametrize("name", ["walk.bvh", "walk.txt"])
@@ -281,7 +281,7 @@ def test_unknown_format(tmp_path, name, robot, cache_dir):
     _assert_cache_empty(cache_dir)
 
 
-# ---------------------------------------------------------------------------------------------- NPZ
+# ---------------------------------------------------------------------------------------------------- NPZ
 
 
 def test_truncated_npz(tmp_path, robot, cache_dir):
@@ -294,8 +294,10 @@ def test_truncated_npz(tmp_path, robot, cache_dir):
 def test_npz_with_pickled_object_array_is_refused(tmp_path, robot, cache_dir):
     path = tmp_path / "objects.npz"
     frames = 40
-    np.savez(path, fps=np.array([30.0]), root_pos=np.zeros((frames, 3)) + [0, 0, 0.79],
-             root_quat=np.array([[0.0, 0.0, 0.0, 1.0]] * frames, dtype=object), dof_pos=np.zeros((frames, 29)))
+    root_pos = np.tile([0.0, 0.0, 0.79], (frames, 1))
+    root_quat = np.array([[0.0, 0.0, 0.0, 1.0]] * frames, dtype=object)
+    np.savez(path, fps=np.array([30.0]), root_pos=root_pos, root_quat=root_quat,
+             dof_pos=np.zeros((frames, 29)))
     expect_error(path, robot, cache_dir, "pickled objects", "does not load", source=NpzSource(), fps=None)
 
 
@@ -305,7 +307,7 @@ def test_npz_with_unknown_layout(tmp_path, robot, cache_dir):
     expect_error(path, robot, cache_dir, "unknown NPZ layout", "positions", source=NpzSource(), fps=None)
 
 
-# ---------------------------------------------------------------------------------------------- pickle
+# ------------------------------------------------------------------------------------------------- pickle
 
 
 class _Payload:
@@ -361,7 +363,7 @@ def test_pickle_with_unknown_top_level(tmp_path, robot, cache_dir):
     expect_error(path, robot, cache_dir, "expected a dict", "list", source=PickleSource(), fps=None)
 
 
-# ---------------------------------------------------------------------------------------------- one error only
+# ----------------------------------------------------------------------------------------- one error only
 
 
 def test_errors_are_ufo_errors(tmp_path, rows, robot, cache_dir):
@@ -375,13 +377,11 @@ def test_errors_are_ufo_errors(tmp_path, rows, robot, cache_dir):
     assert str(info.value).count(path.name) == 1
 
 
-# ---------------------------------------------------------------------------------------------- known bugs
+# -------------------------------------------------------------------------------------------- blank lines
 
 
-@pytest.mark.xfail(strict=True, reason="csv.py: RawMotion.row_offset assumes the data rows are contiguous, but "
-                                       "_parse drops blank lines, so an error after a blank line inside the data "
-                                       "names a row one too low (row_offset + frame ignores skipped lines)")
 def test_row_number_is_right_after_a_blank_line(tmp_path, rows, robot, cache_dir):
+    """Blank lines inside the data are skipped, and rows are still counted as in the file."""
     rows[6][9] = "nan"  # file row 7 before the blank line is inserted ...
     lines = [",".join(r) for r in rows]
     lines.insert(2, "")  # ... file row 8 after it

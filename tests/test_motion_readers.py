@@ -22,7 +22,8 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "motions
 ROOT_COLUMNS = ["root_pos_x", "root_pos_y", "root_pos_z", "root_quat_x", "root_quat_y", "root_quat_z",
                 "root_quat_w"]
 
-pytestmark = pytest.mark.skipif(not (DATA / "index.csv").is_file(), reason=f"real motion data absent ({DATA})")
+pytestmark = pytest.mark.skipif(not (DATA / "index.csv").is_file(),
+                                reason=f"real motion data absent ({DATA})")
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +50,7 @@ def _same_rotation(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.minimum(np.abs(a - b).max(axis=1), np.abs(a + b).max(axis=1)).max())
 
 
-# ---------------------------------------------------------------------------------------------- all G1 CSVs
+# -------------------------------------------------------------------------------------------- all G1 CSVs
 
 
 def test_all_g1_csvs_import_and_validate(tmp_path, robot, index):
@@ -87,7 +88,7 @@ def test_all_g1_csvs_import_and_validate(tmp_path, robot, index):
     assert total_frames == 264_705
 
 
-# ---------------------------------------------------------------------------------------------- header CSVs
+# -------------------------------------------------------------------------------------------- header CSVs
 
 
 def _lafan_table(name: str = "dance1_subject2.csv", rows: int | None = None) -> tuple[Path, np.ndarray]:
@@ -115,7 +116,7 @@ def test_header_csv_round_trip(tmp_path, robot):
 
     raw = _read_one(CsvSource(), path, robot)
     assert raw.fps is None and raw.time is not None
-    assert raw.row_offset == 2
+    assert raw.where("joint_pos", 0, 0)[0] == 2  # frame 0 is file row 2, under the header
     clip, report = conform(raw, robot)
     reference, _ = conform(_read_one(CsvSource(), original, robot, fps=30.0), robot)
 
@@ -129,7 +130,7 @@ def test_header_csv_round_trip(tmp_path, robot):
 
 def test_header_csv_with_dof_index_columns(tmp_path, robot):
     """`dof_0 … dof_28` columns, shuffled, are put back in index order (the robot's control order)."""
-    original, table = _lafan_table(rows=120)
+    _, table = _lafan_table(rows=120)
     names = [*ROOT_COLUMNS, *[f"dof_{i}" for i in range(29)]]
     order = np.random.default_rng(3).permutation(len(names))
     path = _write_header_csv(tmp_path / "dofs.csv", [names[i] for i in order], table[:, order])
@@ -147,7 +148,7 @@ def test_joint_aliases_map(tmp_path, robot, style):
     spelled = {
         "no_suffix": [j.removesuffix("_joint") for j in joints],
         "upper": [j.upper() for j in joints],
-        "mixed_suffix": [j.removesuffix("_joint").title() + "_JOINT" if i % 2 else j.removesuffix("_joint").title()
+        "mixed_suffix": [j.removesuffix("_joint").title() + ("_JOINT" if i % 2 else "")
                          for i, j in enumerate(joints)],
     }[style]
     for name, joint in zip(spelled, joints, strict=True):
@@ -161,7 +162,7 @@ def test_joint_aliases_map(tmp_path, robot, style):
     np.testing.assert_array_equal(clip.joint_pos, table[:, 7:])
 
 
-# ---------------------------------------------------------------------------------------------- NPZ
+# ---------------------------------------------------------------------------------------------------- NPZ
 
 
 def test_mjlab_npz_matches_its_csv(robot):
@@ -193,7 +194,7 @@ def test_mimickit_robotstate_npz_matches_pkl(robot):
     assert _same_rotation(npz.root_quat, pkl.root_quat) < 1e-4
 
 
-# ---------------------------------------------------------------------------------------------- pickles
+# ------------------------------------------------------------------------------------------------ pickles
 
 
 def test_mimickit_pkl_equals_converted_csv(robot):
@@ -201,7 +202,8 @@ def test_mimickit_pkl_equals_converted_csv(robot):
     raw = _read_one(PickleSource(), DATA / "mimickit_g1" / "g1_walk.pkl", robot)
     assert raw.fps == 120.0 and raw.joint_pos.shape == (125, 29)
     pkl, _ = conform(raw, robot)
-    converted, _ = conform(_read_one(CsvSource(), DATA / "mimickit_g1" / "g1_walk.csv", robot, fps=120.0), robot)
+    csv_raw = _read_one(CsvSource(), DATA / "mimickit_g1" / "g1_walk.csv", robot, fps=120.0)
+    converted, _ = conform(csv_raw, robot)
     np.testing.assert_allclose(pkl.joint_pos, converted.joint_pos, atol=1e-4, rtol=0)
     np.testing.assert_allclose(pkl.root_pos, converted.root_pos, atol=1e-4, rtol=0)
     assert _same_rotation(pkl.root_quat, converted.root_quat) < 1e-4

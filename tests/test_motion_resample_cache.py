@@ -44,7 +44,7 @@ def analytic_clip(fps: float, frames: int, *, rate: float = 2.0, joints: int = 3
                       joint_pos=offset + slope * t[:, None])
 
 
-# ---------------------------------------------------------------------------------------------- resampling
+# --------------------------------------------------------------------------------------------- resampling
 
 
 def test_resample_linear_ramp_is_exact():
@@ -103,7 +103,8 @@ def test_slerp_midpoint_is_the_half_angle_rotation():
     np.testing.assert_allclose(mid, expected, atol=1e-12)
     # between yaw a and yaw b the midpoint is yaw (a + b) / 2, whichever sign the end quaternion has
     a, b = 0.3, 1.7
-    np.testing.assert_allclose(rotations.slerp(yaw_quat(a), -yaw_quat(b), 0.5), yaw_quat((a + b) / 2), atol=1e-12)
+    mid = rotations.slerp(yaw_quat(a), -yaw_quat(b), 0.5)
+    np.testing.assert_allclose(mid, yaw_quat((a + b) / 2), atol=1e-12)
 
 
 @pytest.mark.parametrize("rate", [2.0, -0.7])
@@ -117,7 +118,7 @@ def test_angular_velocity_of_constant_yaw(rate):
         np.testing.assert_allclose(omega[:, :2], 0.0, atol=1e-12)
 
 
-# ---------------------------------------------------------------------------------------------- cache
+# -------------------------------------------------------------------------------------------------- cache
 
 
 def write_synthetic_csv(path: Path, robot: RobotModel, *, frames: int = 40, phase: float = 0.0) -> Path:
@@ -135,7 +136,8 @@ def _snapshot(root: Path) -> dict[Path, int]:
     return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
 
 
-def _import(path: Path, robot: RobotModel, cache: MotionCache, fps: float | None = 30.0, control_hz: float = 50.0):
+def _import(path: Path, robot: RobotModel, cache: MotionCache, fps: float | None = 30.0,
+            control_hz: float = 50.0):
     return import_file(path, robot, source=CsvSource(), fps=fps, control_hz=control_hz, cache=cache)
 
 
@@ -156,8 +158,8 @@ def test_second_import_is_a_cache_hit(tmp_path, robot):
     assert b.clip.name == a.clip.name and b.clip.fps == a.clip.fps == 50.0 and b.clip.source == a.clip.source
     for field in ("root_pos", "root_quat", "joint_pos"):
         np.testing.assert_array_equal(getattr(b.clip, field), getattr(a.clip, field))
-    np.testing.assert_array_equal(b.bodies.pos, a.bodies.pos.astype(np.float32))
-    np.testing.assert_array_equal(b.bodies.quat, a.bodies.quat.astype(np.float32))
+    np.testing.assert_array_equal(b.bodies.pos, a.bodies.pos)
+    np.testing.assert_array_equal(b.bodies.quat, a.bodies.quat)
     np.testing.assert_array_equal(b.bodies.lowest_foot_z, a.bodies.lowest_foot_z)
     assert b.report == a.report
 
@@ -198,7 +200,8 @@ def _rewrite_header(entry: Path, **changes) -> None:
 
 
 @pytest.mark.parametrize(("changes", "words"), [
-    ({"format_version": 99, "ufo_version": "9.9.9"}, ["format version 99", "9.9.9", "reads version 1", "Rebuild"]),
+    ({"format_version": 99, "ufo_version": "9.9.9"},
+     ["format version 99", "9.9.9", "reads version 1", "Rebuild"]),
     ({"format": "manifest"}, ["expected a ufo 'motion-cache' file", "manifest"]),
 ])
 def test_cache_entry_of_another_version_is_refused(tmp_path, robot, changes, words):
@@ -214,7 +217,7 @@ def test_cache_entry_of_another_version_is_refused(tmp_path, robot, changes, wor
     for word in words:
         assert word in message
     with pytest.raises(FormatVersionError):
-        cache.load(key)
+        cache.load(key, src)
 
 
 def test_cache_entry_layout_and_dtypes(tmp_path, robot):
@@ -246,23 +249,18 @@ def test_two_files_with_the_same_bytes_share_an_entry(tmp_path, robot):
     assert len(_snapshot(cache.root)) == 1
 
 
-@pytest.mark.xfail(strict=True, reason="cache.py stores body_pos/body_quat as float32 but import_file returns the "
-                                       "freshly computed float64 arrays on a miss, so a cold and a warm import of "
-                                       "the same file give different bodies (dtype and ~1e-7 values)")
 def test_cold_and_warm_imports_give_identical_bodies(tmp_path, robot):
+    """A cache hit returns exactly what the cold import returned (body poses float32 in both)."""
     src = write_synthetic_csv(tmp_path / "clip.csv", robot)
     cache = MotionCache(tmp_path / "cache")
     cold = _import(src, robot, cache)[2][0]
     warm = _import(src, robot, cache)[2][0]
-    assert cold.bodies.pos.dtype == warm.bodies.pos.dtype
-    np.testing.assert_array_equal(cold.bodies.pos, warm.bodies.pos)
+    for field in ("pos", "quat", "foot_z", "lowest_foot_z"):
+        a, b = getattr(cold.bodies, field), getattr(warm.bodies, field)
+        assert a.dtype == b.dtype, field
+        np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.xfail(strict=True, reason="cache.py/library.py: the entry is keyed by file bytes only but stores the "
-                                       "clip name (file stem) and source path of the first file imported; a "
-                                       "byte-identical file at another path (a copy, a rename) then comes back "
-                                       "with the other file's name and source, so test_clips patterns and "
-                                       "reports see the wrong clip name")
 def test_identical_files_keep_their_own_names(tmp_path, robot):
     a = write_synthetic_csv(tmp_path / "walk1_subject1.csv", robot)
     b = tmp_path / "held_out" / "run1_subject5.csv"

@@ -113,7 +113,7 @@ def test_robot_lookup_through_a_third_party_plugin(installed):
 def test_unknown_robot_names_the_known_ones():
     from ufo_core.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="known: .*g1"):
+    with pytest.raises(ConfigError, match=r"known: .*g1"):
         get_registry().robot("no-such-robot")
 
 

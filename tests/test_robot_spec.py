@@ -3,11 +3,11 @@
 from pathlib import Path
 
 import pytest
+from ufo_robots.g1 import g1_spec
 
 from ufo_core.errors import ConfigError
 from ufo_core.robot import ExtendedBody, RobotSpec
 from ufo_core.robot.model import RobotModel
-from ufo_robots.g1 import g1_spec
 
 
 def _edit(**changes) -> RobotSpec:

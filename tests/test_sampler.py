@@ -70,7 +70,7 @@ def test_dataset_without_clips_gets_weight_zero():
 
 def test_deterministic_per_seed():
     args = ([0, 0, 0, 1, 1, 2], [0.5, 0.3, 0.2])
-    a, b, c = FixedRatioSampler(*args, seed=7), FixedRatioSampler(*args, seed=7), FixedRatioSampler(*args, seed=8)
+    a, b, c = (FixedRatioSampler(*args, seed=s) for s in (7, 7, 8))
     for n in (1, 1000, 37):
         np.testing.assert_array_equal(a.sample(n), b.sample(n))
     ref = b.sample(1000)
@@ -140,9 +140,9 @@ def _manifest(**overrides) -> Manifest:
 
 
 def test_manifest_yaml_round_trip(tmp_path):
-    record = ClipRecord(dataset="lafan1", name="walk1_subject1", file="lafan1/walk1_subject1.csv", sha256="ab" * 32,
-                        cache_key="cd" * 32, frames=13066, seconds=261.3, split="train", limit_violation_pct=0.0,
-                        lowest_foot_z_median=0.005)
+    record = ClipRecord(dataset="lafan1", name="walk1_subject1", file="lafan1/walk1_subject1.csv",
+                        sha256="ab" * 32, cache_key="cd" * 32, frames=13066, seconds=261.3, split="train",
+                        limit_violation_pct=0.0, lowest_foot_z_median=0.005)
     manifest = _manifest(clips=[record])
     path = manifest.write(tmp_path / "sub" / "manifest.yaml")
     raw = yaml.safe_load(path.read_text())
@@ -157,7 +157,8 @@ def test_manifest_yaml_round_trip(tmp_path):
 def test_manifest_paths_are_relative_to_its_folder(tmp_path, monkeypatch):
     root = tmp_path / "project"
     for rel in ("lafan1/walk1_subject1.csv", "lafan1/run1_subject5.csv", "lafan1/notes.txt",
-                "mimickit/g1_cartwheel.pkl", "g1_moves/dance/a.csv", "g1_moves/karate/b.csv", "g1_moves/.hidden.csv"):
+                "mimickit/g1_cartwheel.pkl", "g1_moves/dance/a.csv", "g1_moves/karate/b.csv",
+                "g1_moves/.hidden.csv"):
         (root / rel).parent.mkdir(parents=True, exist_ok=True)
         (root / rel).write_text("0\n")
     path = _manifest().write(root / "manifest.yaml")
@@ -166,7 +167,8 @@ def test_manifest_paths_are_relative_to_its_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(elsewhere)
     manifest, base = Manifest.read(Path("..") / "project" / "manifest.yaml")
     assert base == root.resolve()
-    files = {d.name: [p.resolve().relative_to(base).as_posix() for p in d.files(base)] for d in manifest.datasets}
+    files = {d.name: [p.resolve().relative_to(base).as_posix() for p in d.files(base)]
+             for d in manifest.datasets}
     assert files == {"lafan1": ["lafan1/run1_subject5.csv", "lafan1/walk1_subject1.csv"],
                      "cartwheel": ["mimickit/g1_cartwheel.pkl"],
                      "g1_moves": ["g1_moves/dance/a.csv", "g1_moves/karate/b.csv"]}
@@ -197,9 +199,13 @@ def test_library_splits_and_sampler_follow_the_manifest(tmp_path):
 
     robot = RobotModel.load(g1_spec())
     row = np.concatenate([[0.0, 0.0, 0.79, 0.0, 0.0, 0.0, 1.0], robot.spec.default_pos])
-    files = ("a/walk1_subject1.csv", "a/run1_subject5.csv", "a/jump_subject2.csv", "b/dance.csv", "c/kick.csv")
-    for i, rel in enumerate(files):  # different bytes per file (see test_identical_files_keep_their_own_names)
-        text = "".join(",".join(repr(float(v)) for v in row + 0.001 * k * (i + 1)) + "\n" for k in range(12))
+    files = ("a/walk1_subject1.csv", "a/run1_subject5.csv", "a/jump_subject2.csv", "b/dance.csv",
+             "c/kick.csv")
+    # different bytes per file (see test_identical_files_keep_their_own_names)
+    for i, rel in enumerate(files):
+        table = np.tile(row, (12, 1))
+        table[:, 7:] += 0.001 * (i + 1) * np.arange(12)[:, None]
+        text = "".join(",".join(repr(float(v)) for v in r) + "\n" for r in table)
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_text(text)
     manifest = Manifest(robot="g1", datasets=[
@@ -234,8 +240,10 @@ def test_unknown_key_refused_with_field_named(tmp_path, data, field):
     assert field in str(info.value) and str(path) in str(info.value)
 
 
-@pytest.mark.parametrize(("header", "words"), [({"format_version": 2}, ["format version 2", "reads version 1"]),
-                                               ({"format": "motion-cache"}, ["expected a ufo 'manifest' file"])])
+@pytest.mark.parametrize(("header", "words"), [
+    ({"format_version": 2}, ["format version 2", "reads version 1"]),
+    ({"format": "motion-cache"}, ["expected a ufo 'manifest' file"]),
+])
 def test_wrong_format_version_refused(tmp_path, header, words):
     path = tmp_path / "manifest.yaml"
     path.write_text(yaml.safe_dump({**header, "robot": "g1", "datasets": [{"name": "a", "paths": ["x"]}]}))

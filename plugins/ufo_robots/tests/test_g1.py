@@ -3,9 +3,9 @@
 import mujoco
 import numpy as np
 import pytest
+from ufo_robots.g1 import g1_spec
 
 from ufo_core.robot.model import RobotModel
-from ufo_robots.g1 import g1_spec
 
 
 @pytest.fixture(scope="module")

@@ -86,5 +86,5 @@ def simplify(name: str = typer.Argument(..., help="A registered robot."),
     robot = load_robot(name)
     simplified = simplify_collisions(robot.mjcf_path)
     path = simplified.write(out / name)
-    console.print(simplified.report)
+    console.print(simplified.report.format(), highlight=False, markup=False)
     console.print(f"wrote {path}")

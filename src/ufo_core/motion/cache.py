@@ -63,7 +63,9 @@ class MotionCache:
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.npz"
 
-    def load(self, key: str) -> list[ImportedClip] | None:
+    def load(self, key: str, source: Path) -> list[ImportedClip] | None:
+        """The entry for `key`, with clip names and sources rebound to `source`: byte-identical files share
+        an entry, but each keeps its own name (which train/test splits match on)."""
         path = self.path(key)
         if not path.is_file():
             return None
@@ -72,7 +74,7 @@ class MotionCache:
             formats.check("motion-cache", header, path)
             out = []
             for i, meta in enumerate(header["clips"]):
-                clip = MotionClip(name=meta["name"], source=meta["source"], fps=meta["fps"],
+                clip = MotionClip(name=source.stem + meta["name_suffix"], source=str(source), fps=meta["fps"],
                                   root_pos=npz[f"{i}/root_pos"], root_quat=npz[f"{i}/root_quat"],
                                   joint_pos=npz[f"{i}/joint_pos"], synthetic=meta["synthetic"])
                 bodies = BodyTrajectory(pos=npz[f"{i}/body_pos"], quat=npz[f"{i}/body_quat"],
@@ -80,11 +82,11 @@ class MotionCache:
                 out.append(ImportedClip(clip=clip, bodies=bodies, report=ClipReport(**meta["report"])))
             return out
 
-    def store(self, key: str, clips: list[ImportedClip]) -> Path:
+    def store(self, key: str, clips: list[ImportedClip], source: Path) -> Path:
         path = self.path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
         header = {**formats.stamp("motion-cache"),
-                  "clips": [{"name": c.clip.name, "source": c.clip.source, "fps": c.clip.fps,
+                  "clips": [{"name_suffix": c.clip.name.removeprefix(source.stem), "fps": c.clip.fps,
                              "synthetic": c.clip.synthetic, "report": asdict(c.report)} for c in clips]}
         arrays: dict[str, np.ndarray] = {"header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)}
         for i, c in enumerate(clips):

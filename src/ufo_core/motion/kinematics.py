@@ -112,5 +112,5 @@ def _extended(robot: RobotModel, pos: np.ndarray, quat: np.ndarray) -> tuple[np.
     parents = [robot.body_index(e.parent) for e in exts]
     offsets = np.array([e.offset for e in exts])
     parent_quat = quat[:, parents]
-    return pos[:, parents] + rotations.rotate(parent_quat, np.broadcast_to(offsets, parent_quat.shape[:-1] + (3,))), \
+    return pos[:, parents] + rotations.rotate(parent_quat, np.broadcast_to(offsets, (*parent_quat.shape[:-1], 3))), \
         parent_quat.copy()

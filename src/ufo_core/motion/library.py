@@ -68,12 +68,12 @@ def import_file(path: Path, robot: RobotModel, *, source, fps: float | None, con
     """
     digest = file_sha256(path)
     key = cache_key(digest, source.name, fps, robot_fingerprint(robot), control_hz)
-    if cache is not None and (cached := cache.load(key)) is not None:
+    if cache is not None and (cached := cache.load(key, path)) is not None:
         return digest, key, cached
     imported = [import_clip(*conform(raw, robot), robot, control_hz)
                 for raw in source.read(path, robot.spec, fps=fps)]
     if cache is not None:
-        cache.store(key, imported)
+        cache.store(key, imported, path)
     return digest, key, imported
 
 

@@ -40,7 +40,7 @@ class DatasetEntry(StrictModel):
         return "train"
 
     def files(self, base: Path) -> list[Path]:
-        """Every file the entry names, sorted, folders expanded (non-recursive patterns apply)."""
+        """Every file the entry names, sorted; folders are searched recursively for motion files."""
         found: list[Path] = []
         for pattern in self.paths:
             full = Path(pattern).expanduser()

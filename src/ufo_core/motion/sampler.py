@@ -60,6 +60,7 @@ class FixedRatioSampler:
         return out
 
 
-def priorities_from_errors(errors: np.ndarray, *, low: float = 0.5, high: float = 2.0, scale: float = 2.0) -> np.ndarray:
+def priorities_from_errors(errors: np.ndarray, *, low: float = 0.5, high: float = 2.0,
+                           scale: float = 2.0) -> np.ndarray:
     """The reference's "exp" rule: π = 2^(scale · clip(error, low, high)), so harder clips are drawn more."""
     return np.power(2.0, scale * np.clip(np.asarray(errors, dtype=float), low, high))

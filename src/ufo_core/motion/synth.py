@@ -41,18 +41,20 @@ BREATH_DEPTH = 0.004
 
 # Weights of the squared task residuals (metres and radians). Feet and root dominate so that the contacts
 # hold to well under a millimetre; hands are softer so an unreachable hand target bends, not the legs.
-_W_FOOT_POS, _W_FOOT_ROT = 1e4, 1e3
-_W_ROOT_POS, _W_ROOT_ROT = 1e4, 1e2
-_W_TORSO_ROT, _W_TWIST_ROT = 1e2, 1e3
+_W_FOOT_POS, _W_FOOT_ROT = 1e5, 1e4
+_W_ROOT_POS, _W_ROOT_ROT = 1e5, 1e3
+_W_TORSO_ROT, _W_TWIST_ROT = 1e3, 1e4
 _W_HAND_POS = 1e3
 # Pull of every control joint towards its default position: resolves the redundancy (arms without a hand
 # task, waist, wrists) the same way on every frame, which is what keeps the clips smooth.
-_POSTURE_GAIN = 0.5
+_W_POSTURE = 0.1
 # Levenberg-Marquardt damping of each step: keeps steps finite near singular poses (straight knees).
 _DAMPING = 0.1
-_MAX_STEP = 0.25  # radians (or metres) per iteration, largest component
-_TOLERANCE = 1e-7
-_FIRST_FRAME_ITERATIONS, _FRAME_ITERATIONS = 100, 30
+_MAX_DAMPING = 1e8
+_TOLERANCE = 1e-5  # radians (or metres): a step this small ends the frame
+_ITERATIONS = 50  # per frame at most; a warm-started frame takes about three
+# Each joint moves at most this fraction of its spec velocity limit (G1 legs: 10 rad/s).
+_SPEED_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -87,7 +89,6 @@ class _Rig:
     left: np.ndarray  # horizontal unit vector from the right foot to the left foot
     up: np.ndarray
     shoulders: dict[str, np.ndarray]  # "left_hand"/"right_hand" -> world position of that arm's first body
-    reach: dict[str, float]  # same keys -> chain length from the shoulder to the hand
 
     @property
     def root_height(self) -> float:
@@ -128,7 +129,7 @@ def _synthesize(rig: _Rig, name: str, fps: float, seconds: float) -> MotionClip:
     frames = max(2, round(seconds * fps) + 1)
     t = np.arange(frames) / fps
     plan = _PLANS[name.removeprefix("synthetic/")](rig, t, t[-1])
-    return _ground(rig.robot, _clip(rig.robot, name, fps, _track(rig, plan)))
+    return _ground(rig.robot, _clip(rig.robot, name, fps, _track(rig, plan, 1.0 / fps)))
 
 
 # ---------------------------------------------------------------------------------------------- clip plans
@@ -157,32 +158,45 @@ def _plan_squat(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
 
 
 def _plan_arm_raise(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
-    """Both hands swing forward and up to 60° above horizontal in front of the shoulders, hold, and return."""
+    """Both arms swing forward and up until the hands are 60° above horizontal in front of the shoulders,
+    hold, and swing back."""
     plan = _still(rig, len(t))
     lift = _plateau(t / duration, 0.35, 0.65)
-    elevation = np.deg2rad(60.0)
-    direction = np.cos(elevation) * rig.forward + np.sin(elevation) * rig.up
     for role, out in (("left_hand", plan.left_hand), ("right_hand", plan.right_hand)):
-        top = 0.65 * rig.reach[role] * direction
-        out[:] = rig.shoulders[role] + _arc(rig.pos[role] - rig.shoulders[role], np.tile(top, (len(t), 1)), lift)
+        raise_ = (np.deg2rad(60.0) - _elevation(rig, role)) * lift
+        out[:] = _swing_hand(rig, role, rotations.from_axis_angle(raise_[:, None] * -rig.left))
     return plan
 
 
 def _plan_wave(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
-    """The right hand goes up beside the head, waves side to side (about 1.25 Hz, ±0.4 rad about the forward
-    axis through the shoulder) and comes back down; the left arm keeps its default pose."""
+    """The right arm swings up until the hand is above the shoulder (75° above horizontal, a little in
+    front), waves side to side (±0.35 rad about the forward axis, about 1 Hz) and comes back down; the left
+    arm keeps its default pose."""
     plan = _still(rig, len(t))
     u = t / duration
-    raise_, start, end = _plateau(u, 0.25, 0.8), 0.25, 0.8
-    up = _unit(0.3 * rig.forward - 0.4 * rig.left + rig.up)  # a little forward and outward of the shoulder
+    start, end = 0.25, 0.8
+    raise_ = (np.deg2rad(75.0) - _elevation(rig, "right_hand")) * _plateau(u, start, end)
     window = np.clip((u - start) / (end - start), 0.0, 1.0)
     waves = max(1, round(1.0 * (end - start) * duration))
-    swing = 0.4 * np.sin(2.0 * np.pi * waves * window) * np.sin(np.pi * window)
-    hand = 0.65 * rig.reach["right_hand"] * rotations.rotate(
-        rotations.from_axis_angle(swing[:, None] * rig.forward), np.broadcast_to(up, (len(t), 3)))
-    shoulder = rig.shoulders["right_hand"]
-    plan.right_hand[:] = shoulder + _arc(rig.pos["right_hand"] - shoulder, hand, raise_)
+    side = 0.35 * np.sin(2.0 * np.pi * waves * window) * np.sin(np.pi * window)
+    turn = rotations.multiply(rotations.from_axis_angle(side[:, None] * rig.forward),
+                              rotations.from_axis_angle(raise_[:, None] * -rig.left))
+    plan.right_hand[:] = _swing_hand(rig, "right_hand", turn)
     return plan
+
+
+def _elevation(rig: _Rig, hand: str) -> float:
+    """Angle of the default hand above the horizontal, seen from the side of its shoulder (−90° hanging)."""
+    offset = rig.pos[hand] - rig.shoulders[hand]
+    return float(np.arctan2(offset @ rig.up, offset @ rig.forward))
+
+
+def _swing_hand(rig: _Rig, hand: str, turn: np.ndarray) -> np.ndarray:
+    """(T, 3) hand targets: the default hand position turned about its shoulder by `turn` (T, 4). Turning
+    keeps the shoulder-hand distance, so the targets stay reachable without straightening the elbow, and
+    a turn about the lateral axis keeps the arm's sideways offset, so it suits any shoulder layout."""
+    offset = np.broadcast_to(rig.pos[hand] - rig.shoulders[hand], (len(turn), 3))
+    return rig.shoulders[hand] + rotations.rotate(turn, offset)
 
 
 def _plan_torso_twist(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
@@ -253,22 +267,9 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _arc(start: np.ndarray, end: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Offsets from a shoulder that turn from `start` (3,) towards `end` (T, 3) by the fraction s (T,) of the
-    angle between them, with the length interpolated: a hand moved this way swings around the shoulder
-    instead of cutting through the body as a straight line would."""
-    axis = np.cross(start, end)
-    sin = np.linalg.norm(axis, axis=-1)
-    angle = np.arctan2(sin, end @ start)
-    axis = axis / np.maximum(sin, 1e-12)[:, None]
-    turned = rotations.rotate(rotations.from_axis_angle(axis * (s * angle)[:, None]), np.broadcast_to(_unit(start), end.shape))
-    length = (1.0 - s) * np.linalg.norm(start) + s * np.linalg.norm(end, axis=-1)
-    return turned * length[:, None]
-
-
 # ---------------------------------------------------------------------------------------------- robot rig
 def _rig(robot: RobotModel) -> _Rig:
-    """Ground the default pose and measure the robot: key-body poses, heading, shoulders and arm reach."""
+    """Ground the default pose and measure the robot: key-body poses, heading and shoulders."""
     m = robot.model
     points = {role: _resolve(robot, name) for role, name in robot.spec.key_bodies.by_role().items()}
     reference = robot.default_qpos()
@@ -282,18 +283,10 @@ def _rig(robot: RobotModel) -> _Rig:
     up = np.array([0.0, 0.0, 1.0])
     across = pos["left_foot"] - pos["right_foot"]
     left = _unit(across - across[2] * up)
-    shoulders, reach = {}, {}
-    for role, other in (("left_hand", "right_hand"), ("right_hand", "left_hand")):
-        shoulder = _shoulder(m, points[role].body, points[other].body)
-        shoulders[role] = d.xpos[shoulder].copy()
-        chain = float(np.linalg.norm(points[role].offset))
-        body = points[role].body
-        while body != shoulder:
-            chain += float(np.linalg.norm(m.body_pos[body]))
-            body = int(m.body_parentid[body])
-        reach[role] = max(chain, float(np.linalg.norm(pos[role] - shoulders[role])))
+    shoulders = {role: d.xpos[_shoulder(m, points[role].body, points[other].body)].copy()
+                 for role, other in (("left_hand", "right_hand"), ("right_hand", "left_hand"))}
     return _Rig(robot=robot, qpos=reference, points=points, pos=pos, quat=quat, forward=np.cross(left, up),
-                left=left, up=up, shoulders=shoulders, reach=reach)
+                left=left, up=up, shoulders=shoulders)
 
 
 def _resolve(robot: RobotModel, name: str) -> _Point:
@@ -321,7 +314,7 @@ def _world(d: mujoco.MjData, point: _Point) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- tracking
-def _track(rig: _Rig, plan: _Plan) -> np.ndarray:
+def _track(rig: _Rig, plan: _Plan, dt: float) -> np.ndarray:
     """(T, nq) poses following the plan, each frame's IK warm-started from the previous frame's answer."""
     solver = _Solver(rig.robot, rig.qpos)
     p, q = rig.points, rig.quat
@@ -336,77 +329,113 @@ def _track(rig: _Rig, plan: _Plan) -> np.ndarray:
         targets += [_Target(p[role], hand[i], w_pos=_W_HAND_POS)
                     for role, hand in (("left_hand", plan.left_hand), ("right_hand", plan.right_hand))
                     if not np.isnan(hand[i, 0])]
-        if i >= 2:
-            solver.predict(out[i - 2])
-        out[i] = solver.solve(targets, _FIRST_FRAME_ITERATIONS if i == 0 else _FRAME_ITERATIONS)
+        if i > 0:
+            solver.next_frame(out[i - 2] if i > 1 else None, dt)
+        out[i] = solver.solve(targets)
     return out
 
 
 class _Solver:
-    """Damped least squares over the free root and the control joints (other joints stay at qpos0).
+    """Levenberg-Marquardt over the free root and the control joints (other joints stay at qpos0).
 
-    Each iteration minimises Σ w‖J·δ − e‖² + w_posture‖q + δ − q_default‖² + λ‖δ‖², so the fixed point
-    trades the tasks against the pull towards the default pose; joint limits are enforced by clamping."""
+    It minimises Σ w‖e‖² over the tasks plus _W_POSTURE·‖q − q_default‖² over the control joints, the pull
+    towards the default pose that settles the redundant joints (arms without a hand task, waist, wrists)
+    the same way on every frame. A step is kept only if it lowers that cost, and the damping adapts, so a
+    target the robot cannot reach (a straight knee at its limit, a twist without a waist) leaves the pose
+    at the best compromise instead of making the iteration run away. Joint limits, and the per-frame
+    speed bound of `next_frame`, are kept by clamping."""
 
     def __init__(self, robot: RobotModel, qpos: np.ndarray) -> None:
         m = robot.model
         self.model, self.data = m, mujoco.MjData(m)
         free = m.jnt_dofadr[robot.free_joint_id]
         self.dofs = np.concatenate([np.arange(free, free + 6), robot.dof_addr])
-        self.joints = np.arange(6, len(self.dofs))  # positions of the control joints within self.dofs
         self.qpos_addr = robot.qpos_addr
-        self.lower, self.upper = robot.joint_limits.T
+        self.limits = robot.joint_limits
+        self.lower, self.upper = self.limits.T
+        self.max_speed = _SPEED_FRACTION * robot.spec.velocity_limit
         self.default = qpos[self.qpos_addr].copy()
         self.qpos = qpos.copy()
+        self.damping = _DAMPING
         self.jacp, self.jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-        self.step = np.zeros(m.nv)
-        self.damping = _DAMPING * np.eye(len(self.dofs))
+        self.posture = np.diag(np.r_[np.zeros(6), np.full(len(self.qpos_addr), _W_POSTURE)])
 
-    def predict(self, previous: np.ndarray) -> None:
-        """Warm start: extrapolate the motion from the previous answer to the current one."""
-        velocity = np.zeros(self.model.nv)
-        mujoco.mj_differentiatePos(self.model, velocity, 1.0, previous, self.qpos)
-        mujoco.mj_integratePos(self.model, self.qpos, velocity, 1.0)
-        self.qpos[self.qpos_addr] = np.clip(self.qpos[self.qpos_addr], self.lower, self.upper)
-
-    def solve(self, targets: list[_Target], iterations: int) -> np.ndarray:
-        m, d, n = self.model, self.data, len(self.dofs)
-        rows = sum(3 * ((t.pos is not None) + (t.quat is not None)) for t in targets)
-        jac, error, weight = np.empty((rows, n)), np.empty(rows), np.empty(rows)
-        relative = np.empty(4)
-        for _ in range(iterations):
-            d.qpos[:] = self.qpos
-            mujoco.mj_kinematics(m, d)
-            mujoco.mj_comPos(m, d)
-            row = 0
-            for target in targets:
-                point = _world(d, target.point)
-                mujoco.mj_jac(m, d, self.jacp, self.jacr, point, target.point.body)
-                if target.pos is not None:
-                    jac[row:row + 3] = self.jacp[:, self.dofs]
-                    error[row:row + 3] = target.pos - point
-                    weight[row:row + 3] = target.w_pos
-                    row += 3
-                if target.quat is not None:
-                    jac[row:row + 3] = self.jacr[:, self.dofs]
-                    # world-frame rotation vector taking the current orientation to the target
-                    mujoco.mju_mulQuat(relative, target.quat, rotations.conjugate(d.xquat[target.point.body]))
-                    mujoco.mju_quat2Vel(error[row:row + 3], relative, 1.0)
-                    weight[row:row + 3] = target.w_rot
-                    row += 3
-            weighted = jac.T * weight
-            posture = np.zeros(n)
-            posture[self.joints] = _POSTURE_GAIN * (self.default - self.qpos[self.qpos_addr])
-            delta = posture + np.linalg.solve(weighted @ jac + self.damping, weighted @ (error - jac @ posture))
-            largest = float(np.max(np.abs(delta)))
-            if largest > _MAX_STEP:
-                delta *= _MAX_STEP / largest
-            self.step[self.dofs] = delta
-            mujoco.mj_integratePos(m, self.qpos, self.step, 1.0)
+    def next_frame(self, before_last: np.ndarray | None, dt: float) -> None:
+        """Get ready for the frame after the last answer: bound every joint's move to `max_speed`·dt (an
+        answer that would jump to another IK branch is held back to a finite speed instead) and warm-start
+        by extrapolating the motion from the answer before last through the last one."""
+        current = self.qpos[self.qpos_addr]
+        self.lower = np.maximum(self.limits[:, 0], current - self.max_speed * dt)
+        self.upper = np.minimum(self.limits[:, 1], current + self.max_speed * dt)
+        if before_last is not None:
+            velocity = np.zeros(self.model.nv)
+            mujoco.mj_differentiatePos(self.model, velocity, 1.0, before_last, self.qpos)
+            mujoco.mj_integratePos(self.model, self.qpos, velocity, 1.0)
             self.qpos[self.qpos_addr] = np.clip(self.qpos[self.qpos_addr], self.lower, self.upper)
-            if largest < _TOLERANCE:
-                break
+
+    def solve(self, targets: list[_Target]) -> np.ndarray:
+        m, d = self.model, self.data
+        rows = sum(3 * ((t.pos is not None) + (t.quat is not None)) for t in targets)
+        error, trial_error, weight = np.empty(rows), np.empty(rows), np.empty(rows)
+        jac = np.empty((rows, len(self.dofs)))
+        cost = self._cost(self.qpos, targets, error, weight)
+        for _ in range(_ITERATIONS):
+            mujoco.mj_comPos(m, d)  # d holds the kinematics of self.qpos; the Jacobians need cdof too
+            self._jacobian(targets, jac)
+            weighted = jac.T * weight
+            gradient = weighted @ error
+            gradient[6:] += _W_POSTURE * (self.default - self.qpos[self.qpos_addr])
+            hessian = weighted @ jac + self.posture
+            step = np.zeros(m.nv)
+            step[self.dofs] = np.linalg.solve(hessian + self.damping * np.eye(len(self.dofs)), gradient)
+            trial = self.qpos.copy()
+            mujoco.mj_integratePos(m, trial, step, 1.0)
+            trial[self.qpos_addr] = np.clip(trial[self.qpos_addr], self.lower, self.upper)
+            trial_cost = self._cost(trial, targets, trial_error, weight)
+            if trial_cost < cost:
+                self.qpos, cost = trial, trial_cost
+                error, trial_error = trial_error, error
+                self.damping = max(self.damping / 4.0, _DAMPING)
+                if np.max(np.abs(step)) < _TOLERANCE:
+                    break
+            else:
+                self.damping *= 8.0
+                if self.damping > _MAX_DAMPING:  # no step lowers the cost: this is the best compromise
+                    break
+                self._cost(self.qpos, targets, error, weight)  # restore d to the kept pose
+        self.damping = _DAMPING
         return self.qpos.copy()
+
+    def _cost(self, qpos: np.ndarray, targets: list[_Target], error: np.ndarray, weight: np.ndarray) -> float:
+        """Run the kinematics of `qpos` into self.data, fill the task residuals and return the total cost."""
+        d = self.data
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(self.model, d)
+        relative, row = np.empty(4), 0
+        for target in targets:
+            if target.pos is not None:
+                error[row:row + 3] = target.pos - _world(d, target.point)
+                weight[row:row + 3] = target.w_pos
+                row += 3
+            if target.quat is not None:
+                # world-frame rotation vector taking the current orientation to the target
+                mujoco.mju_mulQuat(relative, target.quat, rotations.conjugate(d.xquat[target.point.body]))
+                mujoco.mju_quat2Vel(error[row:row + 3], relative, 1.0)
+                weight[row:row + 3] = target.w_rot
+                row += 3
+        posture = qpos[self.qpos_addr] - self.default
+        return float(weight @ error**2 + _W_POSTURE * posture @ posture)
+
+    def _jacobian(self, targets: list[_Target], jac: np.ndarray) -> None:
+        """Task Jacobians (rows in the order of `_cost`) over the solved degrees of freedom."""
+        row = 0
+        for target in targets:
+            mujoco.mj_jac(self.model, self.data, self.jacp, self.jacr, _world(self.data, target.point),
+                          target.point.body)
+            for part, active in ((self.jacp, target.pos is not None), (self.jacr, target.quat is not None)):
+                if active:
+                    jac[row:row + 3] = part[:, self.dofs]
+                    row += 3
 
 
 # ---------------------------------------------------------------------------------------------- output

@@ -1,6 +1,7 @@
 """Load every plugin of the `ufo` entry-point group and index what it registers.
 
-Plugins load in entry-point name order; on a name clash the first one keeps the name. Loading is per plugin: one that fails to import, implements an unknown hook, raises from a hook, or
+Plugins load in entry-point name order; on a name clash the first one keeps the name.
+Loading is per plugin: one that fails to import, implements an unknown hook, raises from a hook, or
 registers a name another plugin already took is recorded with its error and the others still load. That is
 why this walks the entry points itself instead of calling pluggy's `load_setuptools_entrypoints`, which stops
 at the first failure.

@@ -56,12 +56,16 @@ class CsvSource:
 
 
 def _header(line: str) -> list[str] | None:
+    """The first line is a header when none of its cells is a number (a data row with one bad cell is data,
+    so its error names that cell)."""
     cells = [c.strip() for c in line.split(",")]
-    try:
-        [float(c) for c in cells if c]
-    except ValueError:
-        return cells
-    return None
+    for cell in cells:
+        try:
+            float(cell)
+            return None
+        except ValueError:
+            continue
+    return cells
 
 
 def _parse(path: Path, lines: list[str], start: int) -> tuple[np.ndarray, np.ndarray]:

@@ -37,8 +37,8 @@ class NpzSource:
             root_quat = rotations.xyzw_to_wxyz(_get(path, arrays, key, ndim=2))
             joint_pos = _get(path, arrays, "dof_pos", ndim=2)
         else:
-            raise MotionDataError(path, f"unknown NPZ layout (keys {sorted(arrays)}); expected root_pos + "
-                                        "root_quat + dof_pos (RobotState) or joint_pos + body_pos_w + body_quat_w (mjlab)")
+            raise MotionDataError(path, f"unknown NPZ layout (keys {sorted(arrays)}); expected root_pos + root_quat"
+                                        " + dof_pos (RobotState) or joint_pos + body_pos_w + body_quat_w (mjlab)")
         names = [str(n) for n in arrays["joint_names"]] if "joint_names" in arrays else None
         file_fps = float(np.asarray(arrays["fps"]).reshape(-1)[0]) if "fps" in arrays else None
         time = np.asarray(arrays["time"], dtype=np.float64) if "time" in arrays else None
