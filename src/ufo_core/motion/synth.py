@@ -4,9 +4,9 @@ A new robot should have something to imitate before anyone retargets motion capt
 small set of everyday motions (standing, squatting, raising the arms, waving, twisting, stepping in place)
 for whatever `RobotSpec` it is given. There are no per-robot joint tables: each clip is a plan of key-body
 targets (root, torso, feet, hands) expressed relative to the robot's own default pose and size, and a
-damped-least-squares inverse kinematics on the MuJoCo model turns the plan into joint positions frame by
-frame. Afterwards the root is moved vertically so that the lowest point of the stance feet's collision
-geometry is exactly at z = 0.
+damped-least-squares (Levenberg-Marquardt) inverse kinematics on the MuJoCo model turns the plan into joint
+positions frame by frame, warm-started from the previous frame. Afterwards the root is moved vertically so
+that the lowest point of the stance feet's collision geometry is exactly at z = 0.
 
 The clips start and end in the default pose, so they loop and blend with each other.
 """
@@ -14,7 +14,7 @@ The clips start and end in the default pose, so they loop and blend with each ot
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -38,6 +38,8 @@ STEP_SHIFT = 0.8
 TWIST_AMPLITUDE = 0.4
 #: Depth of the breathing sway in `stand`, as a fraction of the standing root height.
 BREATH_DEPTH = 0.004
+#: Frequency of the side-to-side hand motion in `wave` (Hz).
+WAVE_FREQUENCY = 1.0
 
 # Weights of the squared task residuals (metres and radians). Feet and root dominate so that the contacts
 # hold to well under a millimetre; hands are softer so an unreachable hand target bends, not the legs.
@@ -48,13 +50,16 @@ _W_HAND_POS = 1e3
 # Pull of every control joint towards its default position: resolves the redundancy (arms without a hand
 # task, waist, wrists) the same way on every frame, which is what keeps the clips smooth.
 _W_POSTURE = 0.1
-# Levenberg-Marquardt damping of each step: keeps steps finite near singular poses (straight knees).
-_DAMPING = 0.1
-_MAX_DAMPING = 1e8
+# Levenberg-Marquardt damping: the smallest keeps steps finite near singular poses (straight knees); it grows
+# after a rejected step, and once it passes the largest the frame keeps the pose it has.
+_DAMPING, _MAX_DAMPING = 0.1, 1e8
 _TOLERANCE = 1e-5  # radians (or metres): a step this small ends the frame
 _ITERATIONS = 50  # per frame at most; a warm-started frame takes about three
 # Each joint moves at most this fraction of its spec velocity limit (G1 legs: 10 rad/s).
 _SPEED_FRACTION = 0.5
+# While stepping the root also dips by this fraction of its height: the stance knee stays bent, away from
+# the straight-leg singularity, when the root moves over the foot.
+_STEP_DIP = 0.03
 
 
 @dataclass(frozen=True)
@@ -109,7 +114,8 @@ class _Plan:
 
 
 # ---------------------------------------------------------------------------------------------- public API
-def synthesize_default_motions(robot: RobotModel, *, fps: float = 50.0, seconds: float = 4.0) -> list[MotionClip]:
+def synthesize_default_motions(robot: RobotModel, *, fps: float = 50.0,
+                               seconds: float = 4.0) -> list[MotionClip]:
     """All default clips (`DEFAULT_MOTION_NAMES`), each `seconds` long at `fps`."""
     rig = _rig(robot)
     return [_synthesize(rig, name, fps, seconds) for name in DEFAULT_MOTION_NAMES]
@@ -170,14 +176,14 @@ def _plan_arm_raise(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
 
 def _plan_wave(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
     """The right arm swings up until the hand is above the shoulder (75° above horizontal, a little in
-    front), waves side to side (±0.35 rad about the forward axis, about 1 Hz) and comes back down; the left
-    arm keeps its default pose."""
+    front), waves side to side (±0.35 rad about the forward axis, about WAVE_FREQUENCY) and comes back down;
+    the left arm keeps its default pose."""
     plan = _still(rig, len(t))
     u = t / duration
     start, end = 0.25, 0.8
     raise_ = (np.deg2rad(75.0) - _elevation(rig, "right_hand")) * _plateau(u, start, end)
     window = np.clip((u - start) / (end - start), 0.0, 1.0)
-    waves = max(1, round(1.0 * (end - start) * duration))
+    waves = max(1, round(WAVE_FREQUENCY * (end - start) * duration))
     side = 0.35 * np.sin(2.0 * np.pi * waves * window) * np.sin(np.pi * window)
     turn = rotations.multiply(rotations.from_axis_angle(side[:, None] * rig.forward),
                               rotations.from_axis_angle(raise_[:, None] * -rig.left))
@@ -207,9 +213,7 @@ def _plan_torso_twist(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
     ease = _plateau(t / duration, 0.125, 0.875)
     yaw = TWIST_AMPLITUDE * ease * np.sin(2.0 * np.pi * cycles * t / duration)
     turn = rotations.from_axis_angle(yaw[:, None] * rig.up)
-    return _Plan(root_pos=plan.root_pos, torso_quat=rotations.multiply(turn, plan.torso_quat),
-                 left_foot=plan.left_foot, right_foot=plan.right_foot, left_hand=plan.left_hand,
-                 right_hand=plan.right_hand, w_torso=_W_TWIST_ROT)
+    return replace(plan, torso_quat=rotations.multiply(turn, plan.torso_quat), w_torso=_W_TWIST_ROT)
 
 
 def _plan_step_in_place(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
@@ -229,7 +233,7 @@ def _plan_step_in_place(rig: _Rig, t: np.ndarray, duration: float) -> _Plan:
         side = float(np.dot(rig.pos[stance] - rig.pos["root"], rig.left))
         plan.root_pos[swings] += (STEP_SHIFT * side * shift[swings])[:, None] * rig.left
         swing_foot[swings] += (STEP_LIFT * height * lift[swings])[:, None] * rig.up
-    plan.root_pos[:, 2] -= 0.03 * height * shift  # bent stance knee: keeps the shifted leg off its singularity
+    plan.root_pos[:, 2] -= _STEP_DIP * height * shift
     return plan
 
 
@@ -263,10 +267,6 @@ def _cycles(t: np.ndarray, duration: float, period: float) -> np.ndarray:
     return 0.5 * (1.0 - np.cos(2.0 * np.pi * count * t / duration))
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
-
-
 # ---------------------------------------------------------------------------------------------- robot rig
 def _rig(robot: RobotModel) -> _Rig:
     """Ground the default pose and measure the robot: key-body poses, heading and shoulders."""
@@ -282,7 +282,8 @@ def _rig(robot: RobotModel) -> _Rig:
     quat = {role: d.xquat[p.body].copy() for role, p in points.items()}
     up = np.array([0.0, 0.0, 1.0])
     across = pos["left_foot"] - pos["right_foot"]
-    left = _unit(across - across[2] * up)
+    across[2] = 0.0
+    left = across / np.linalg.norm(across)
     shoulders = {role: d.xpos[_shoulder(m, points[role].body, points[other].body)].copy()
                  for role, other in (("left_hand", "right_hand"), ("right_hand", "left_hand"))}
     return _Rig(robot=robot, qpos=reference, points=points, pos=pos, quat=quat, forward=np.cross(left, up),
@@ -297,7 +298,7 @@ def _resolve(robot: RobotModel, name: str) -> _Point:
 
 
 def _shoulder(m: mujoco.MjModel, hand: int, other_hand: int) -> int:
-    """The first body of the hand's own chain: the child, towards the hand, of the body both hands hang from."""
+    """The first body of the hand's own chain: the child, towards the hand, of the body both hands share."""
     shared = {other_hand}
     body = other_hand
     while body:
@@ -359,6 +360,7 @@ class _Solver:
         self.damping = _DAMPING
         self.jacp, self.jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         self.posture = np.diag(np.r_[np.zeros(6), np.full(len(self.qpos_addr), _W_POSTURE)])
+        self.eye = np.eye(len(self.dofs))
 
     def next_frame(self, before_last: np.ndarray | None, dt: float) -> None:
         """Get ready for the frame after the last answer: bound every joint's move to `max_speed`·dt (an
@@ -374,6 +376,7 @@ class _Solver:
             self.qpos[self.qpos_addr] = np.clip(self.qpos[self.qpos_addr], self.lower, self.upper)
 
     def solve(self, targets: list[_Target]) -> np.ndarray:
+        """The pose for one frame, starting from the current one (last answer or its extrapolation)."""
         m, d = self.model, self.data
         rows = sum(3 * ((t.pos is not None) + (t.quat is not None)) for t in targets)
         error, trial_error, weight = np.empty(rows), np.empty(rows), np.empty(rows)
@@ -387,7 +390,9 @@ class _Solver:
             gradient[6:] += _W_POSTURE * (self.default - self.qpos[self.qpos_addr])
             hessian = weighted @ jac + self.posture
             step = np.zeros(m.nv)
-            step[self.dofs] = np.linalg.solve(hessian + self.damping * np.eye(len(self.dofs)), gradient)
+            step[self.dofs] = np.linalg.solve(hessian + self.damping * self.eye, gradient)
+            if np.max(np.abs(step)) < _TOLERANCE:
+                break
             trial = self.qpos.copy()
             mujoco.mj_integratePos(m, trial, step, 1.0)
             trial[self.qpos_addr] = np.clip(trial[self.qpos_addr], self.lower, self.upper)
@@ -396,8 +401,6 @@ class _Solver:
                 self.qpos, cost = trial, trial_cost
                 error, trial_error = trial_error, error
                 self.damping = max(self.damping / 4.0, _DAMPING)
-                if np.max(np.abs(step)) < _TOLERANCE:
-                    break
             else:
                 self.damping *= 8.0
                 if self.damping > _MAX_DAMPING:  # no step lowers the cost: this is the best compromise
