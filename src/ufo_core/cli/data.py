@@ -49,7 +49,8 @@ def import_(sources: list[str] = typer.Argument(None, help="Files, folders or gl
             robot: str = typer.Option("g1"),
             out: Path = typer.Option(Path("manifest.yaml"), help="Manifest to write."),
             spec: Path = typer.Option(None, help="A manifest whose `datasets` to import instead of SOURCES."),
-            fps: float = typer.Option(None, help="Frame rate for files that do not state one."),
+            fps: list[str] = typer.Option([], help="Frame rate for files that state none: W for every dataset, "
+                                                   "or NAME=W for one (repeatable)."),
             weight: list[str] = typer.Option([], help="NAME=W mixture weight (repeatable; default 1 each)."),
             test_only: list[str] = typer.Option([], help="Dataset NAME held out from training (repeatable)."),
             control_hz: float = typer.Option(50.0),
@@ -67,11 +68,14 @@ def import_(sources: list[str] = typer.Argument(None, help="Files, folders or gl
         if not sources:
             raise typer.BadParameter("give SOURCES or --spec")
         weights = dict(_pair(w) for w in weight)
+        rates = dict(_pair(f) if "=" in f else ("*", f) for f in fps)
         entries = []
         for arg in sources:
             name, _, path = arg.rpartition("=") if "=" in arg else ("", "", arg)
             name = name or Path(path.rstrip("/")).name.split("*")[0].rstrip("._-") or "data"
-            entries.append(DatasetEntry(name=name, paths=[str(Path(path).resolve())], fps=fps,
+            rate = rates.get(name, rates.get("*"))
+            entries.append(DatasetEntry(name=name, paths=[str(Path(path).resolve())],
+                                        fps=float(rate) if rate is not None else None,
                                         weight=float(weights.get(name, 1.0)),
                                         split="test" if name in test_only else "train"))
         manifest, base = Manifest(robot=robot, control_hz=control_hz, datasets=entries), Path.cwd()

@@ -25,7 +25,7 @@ from ufo_core.motion.clip import MotionClip
 from ufo_core.motion.kinematics import BodyTrajectory, forward_kinematics
 from ufo_core.motion.manifest import ClipRecord, DatasetEntry, Manifest
 from ufo_core.motion.resample import resample
-from ufo_core.motion.validate import ClipReport, conform
+from ufo_core.motion.validate import ClipReport, conform, measure
 from ufo_core.robot.model import RobotModel
 
 SYNTHETIC_DATASET = "synthetic"
@@ -106,11 +106,9 @@ class MotionLibrary:
     def synthetic(cls, robot: RobotModel, control_hz: float = 50.0) -> MotionLibrary:
         """The embedded default: kinematic clips synthesised for this robot (no data needed)."""
         from ufo_core.motion.synth import synthesize_default_motions
-        from ufo_core.motion.validate import _report
-
         clips = []
         for clip in synthesize_default_motions(robot, fps=control_hz):
-            data = import_clip(clip, _report(clip, robot, clip.num_frames), robot, control_hz)
+            data = import_clip(clip, measure(clip, robot), robot, control_hz)
             clips.append(LibraryClip(dataset=SYNTHETIC_DATASET, split="train", file="<synthesized>", sha256="",
                                      cache_key="", data=data))
         return cls(robot, control_hz, clips, {SYNTHETIC_DATASET: 1.0})

@@ -39,7 +39,7 @@ class ClipReport:
 def conform(raw: RawMotion, robot: RobotModel) -> tuple[MotionClip, ClipReport]:
     spec = robot.spec
     path = raw.path
-    frames = _check_shapes(raw)
+    _check_shapes(raw)
     joint_pos = _reorder_joints(raw, robot)
     for key, array in (("root_pos", raw.root_pos), ("root_quat", raw.root_quat), ("joint_pos", raw.joint_pos)):
         bad = np.argwhere(~np.isfinite(array))
@@ -64,10 +64,10 @@ def conform(raw: RawMotion, robot: RobotModel) -> tuple[MotionClip, ClipReport]:
                                     "units (cm?), axes (y up?) or robot", column="root z")
     clip = MotionClip(name=raw.name, source=str(path), fps=fps, root_pos=raw.root_pos.copy(),
                       root_quat=rotations.make_continuous(rotations.normalize(raw.root_quat)), joint_pos=joint_pos)
-    return clip, _report(clip, robot, frames)
+    return clip, measure(clip, robot)
 
 
-def _check_shapes(raw: RawMotion) -> int:
+def _check_shapes(raw: RawMotion) -> None:
     frames = raw.root_pos.shape[0]
     expected = {"root_pos": (frames, 3), "root_quat": (frames, 4)}
     for key, shape in expected.items():
@@ -77,7 +77,6 @@ def _check_shapes(raw: RawMotion) -> int:
         raise MotionDataError(raw.path, f"joint positions have shape {raw.joint_pos.shape}, expected ({frames}, n)")
     if frames < 2:
         raise MotionDataError(raw.path, f"has {frames} frame(s); a clip needs at least 2")
-    return frames
 
 
 def _reorder_joints(raw: RawMotion, robot: RobotModel) -> np.ndarray:
@@ -121,12 +120,13 @@ def _fps(raw: RawMotion) -> float:
     return float(fps)
 
 
-def _report(clip: MotionClip, robot: RobotModel, frames: int) -> ClipReport:
+def measure(clip: MotionClip, robot: RobotModel) -> ClipReport:
+    """Frame count, rate, duration and joint-limit violations of a clip (at its own rate)."""
     lo, hi = robot.joint_limits[:, 0], robot.joint_limits[:, 1]
     outside = (clip.joint_pos < lo - 1e-6) | (clip.joint_pos > hi + 1e-6)
     per_joint = outside.mean(axis=0) * 100.0
     worst = int(np.argmax(per_joint))
-    return ClipReport(frames=frames, fps=clip.fps, seconds=clip.duration,
+    return ClipReport(frames=clip.num_frames, fps=clip.fps, seconds=clip.duration,
                       limit_violation_pct=float(outside.mean() * 100.0),
                       worst_joint=robot.spec.joint_names[worst] if per_joint[worst] > 0 else None,
                       worst_joint_pct=float(per_joint[worst]))
