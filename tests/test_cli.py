@@ -26,7 +26,7 @@ def test_quickstart_writes_a_report_of_the_synthetic_default(tmp_path):
     assert "mujoco 4.0.1" in result.stderr  # the simulator stack is printed at start-up
     report = json.loads((tmp_path / "run" / "motion_report.json").read_text())
     assert report["format"] == "report" and report["robot"] == "g1"
-    assert [r["clip"] for r in report["rows"]][0] == "synthetic/stand"
+    assert report["rows"][0]["clip"] == "synthetic/stand"
     assert all(r["synthetic"] and abs(r["foot_z_median_m"]) < 0.01 for r in report["rows"])
     assert (tmp_path / "run" / "motion_report.png").stat().st_size > 10_000
     manifest = yaml.safe_load((tmp_path / "run" / "manifest.yaml").read_text())
