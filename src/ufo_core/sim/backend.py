@@ -1,0 +1,62 @@
+"""The simulator backend contract: many worlds of one SimModel, stepped together, state as torch tensors.
+
+The environment computes observations, rewards and resets on these tensors only, so it is the same code on
+the CPU (MuJoCo, threads) and the GPU (MuJoCo-Warp, CUDA graphs). Quaternions are (w, x, y, z); bodies
+exclude the world body, in model order; velocities are world-frame, at the body origins.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import torch
+
+from ufo_core.sim.model_builder import SimModel
+
+#: Model fields a backend can set per world (domain randomisation), with their per-world shapes.
+RANDOMIZABLE_FIELDS = ("body_mass", "body_ipos", "geom_friction")
+
+
+@dataclass
+class SimState:
+    """A snapshot (or live views) of every world's state, float32 on the backend's device."""
+
+    qpos: torch.Tensor  # (N, nq)
+    qvel: torch.Tensor  # (N, nv)
+    body_pos: torch.Tensor  # (N, B, 3)
+    body_quat: torch.Tensor  # (N, B, 4)
+    body_lin_vel: torch.Tensor  # (N, B, 3)
+    body_ang_vel: torch.Tensor  # (N, B, 3)
+    contact_force: torch.Tensor  # (N, S, 3): net contact force on each sensed body (SimModel.sensor_bodies)
+    actuator_force: torch.Tensor  # (N, nu): the PD torques after clamping
+
+
+class SimBackend(Protocol):
+    sim: SimModel
+    num_worlds: int
+    device: torch.device
+
+    def set_state(self, ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Overwrite the state of worlds `ids` and recompute their kinematics and velocities."""
+
+    def step(self, ctrl: torch.Tensor, substeps: int) -> None:
+        """Hold the PD targets `ctrl` (N, nu) for `substeps` physics steps in every world."""
+
+    def state(self) -> SimState:
+        """The current state of every world (positions and velocities at the same instant)."""
+
+    def set_model_field(self, name: str, values: torch.Tensor) -> None:
+        """Per-world values (N, ...) of a model field in RANDOMIZABLE_FIELDS."""
+
+    def model_field(self, name: str) -> torch.Tensor:
+        """Current per-world values (N, ...) of a model field in RANDOMIZABLE_FIELDS."""
+
+
+def body_velocities(cvel: torch.Tensor, body_pos: torch.Tensor, subtree_com: torch.Tensor,
+                    root_of: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """World-frame (linear velocity at the body origin, angular velocity) from MuJoCo's com-based `cvel`
+    (N, B, 6: rotation, translation about the subtree centre of mass of each body's root)."""
+    ang = cvel[..., :3]
+    lin = cvel[..., 3:] + torch.cross(ang, body_pos - subtree_com[:, root_of], dim=-1)
+    return lin, ang

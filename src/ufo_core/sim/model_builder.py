@@ -1,0 +1,93 @@
+"""Build the simulation model for a robot from its RobotSpec.
+
+Both backends step this one model, so they simulate the same robot: the MJCF's own actuators are replaced
+by one PD position actuator per control joint (Kp, Kd from the spec, torque clamped to ± the effort limit),
+joint armature and friction come from the spec, the physics rate is set, a floor is added where the MJCF has
+none, and a net contact-force sensor is attached to each body the environment watches (feet, contact and
+undesired-contact bodies). For training, mesh colliders are replaced by fitted primitives and visual
+geometry is dropped (`ufo_core.robot.simplify`); the rendering model keeps the meshes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ufo_core.robot.model import RobotModel
+
+#: Frictionloss on every control joint, as in the reference's actuator model.
+JOINT_FRICTIONLOSS = 0.01
+#: Solver settings of the reference (mjlab defaults): Newton, implicitfast integration.
+SOLVER_ITERATIONS, LINESEARCH_ITERATIONS = 100, 50
+_FORCE_NET = (2, 3, 1)  # contact sensor intprm: data = force, reduce = net force, one result
+
+
+@dataclass(frozen=True)
+class SimModel:
+    """The compiled model plus what the environment needs to read it."""
+
+    model: mujoco.MjModel
+    physics_hz: float
+    sensor_bodies: list[str]  # bodies with a net-contact-force sensor, in sensordata order
+    contact_sensor_adr: np.ndarray  # sensordata address of each of those sensors (3 values each)
+
+    def contact_slot(self, body: str) -> int:
+        return self.sensor_bodies.index(body)
+
+
+def watched_bodies(robot: RobotModel) -> list[str]:
+    """Bodies whose contact force the environment reads: feet first, then contact and undesired bodies."""
+    kb = robot.spec.key_bodies
+    feet = [robot.spec.extended(b).parent if robot.spec.extended(b) else b for b in (kb.left_foot, kb.right_foot)]
+    out: list[str] = []
+    for name in [*feet, *robot.spec.contact_bodies, *robot.spec.undesired_contact_bodies]:
+        if name not in out:
+            out.append(name)
+    return out
+
+
+def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_training: bool = True) -> SimModel:
+    if for_training:
+        from ufo_core.robot.simplify import simplify_collisions
+
+        spec = mujoco.MjSpec.from_string(simplify_collisions(robot.mjcf_path).xml)
+    else:
+        spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+    spec.option.timestep = 1.0 / physics_hz
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.iterations = SOLVER_ITERATIONS
+    spec.option.ls_iterations = LINESEARCH_ITERATIONS
+    for actuator in list(spec.actuators):
+        spec.delete(actuator)
+    for sensor in list(spec.sensors):
+        spec.delete(sensor)
+    joints = {j.name: j for j in spec.joints}
+    rs = robot.spec
+    for i, joint in enumerate(rs.joints):
+        j = joints[joint.name]
+        j.armature = joint.armature
+        j.frictionloss = JOINT_FRICTIONLOSS
+        j.damping = np.zeros(3)  # no passive damping: the PD supplies it
+        kp, kd, effort = float(rs.kp[i]), float(rs.kd[i]), float(joint.effort_limit)
+        act = spec.add_actuator(name=f"pd_{joint.name}", target=joint.name,
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.gainprm[0] = kp
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.biasprm[:3] = [0.0, -kp, -kd]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-effort, effort]
+    if not any(g.type == mujoco.mjtGeom.mjGEOM_PLANE for g in spec.worldbody.geoms):
+        spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05])
+    bodies = watched_bodies(robot)
+    for name in bodies:
+        spec.add_sensor(name=f"contact_{name}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_BODY, objname=name, intprm=list(_FORCE_NET))
+    model = spec.compile()
+    adr = np.array([model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"contact_{b}")]
+                    for b in bodies])
+    return SimModel(model=model, physics_hz=physics_hz, sensor_bodies=bodies, contact_sensor_adr=adr)
