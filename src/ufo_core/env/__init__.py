@@ -1,0 +1,1 @@
+"""The vectorized humanoid environment: any RobotSpec, any backend, observations for any agent."""

@@ -1,0 +1,230 @@
+"""The vectorized humanoid environment (tensor API for the trainer).
+
+One control step: the policy's action a ∈ [−1, 1]ⁿ becomes ã = clip·a (the processed action, observed as
+`last_action`), the PD targets are q* = q_default + δ + s ⊙ ã (δ: randomised default-pose offset, s: the
+spec's action scale), and the backend holds them for `decimation` physics steps. Episodes end by time-out
+only, unless a fall height is configured; finished worlds are reset at once and the observation before the
+reset is returned in `StepResult.final_observation`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ufo_core.env import observations as ob
+from ufo_core.env import quat
+from ufo_core.env.aux_terms import AuxIndices, auxiliary_terms, soft_limits
+from ufo_core.env.config import EnvConfig
+from ufo_core.env.motion_states import MotionStates
+from ufo_core.motion.library import MotionLibrary
+from ufo_core.robot.model import RobotModel
+from ufo_core.sim.factory import make_backend
+from ufo_core.sim.model_builder import build_sim_model
+
+
+@dataclass
+class StepResult:
+    obs: dict[str, torch.Tensor]
+    aux: dict[str, torch.Tensor]
+    terminated: torch.Tensor  # (N,) bool
+    truncated: torch.Tensor  # (N,) bool
+    final_observation: dict[str, torch.Tensor] | None  # obs of the worlds that ended, before their reset
+    contact_force: torch.Tensor  # (N, S, 3), bodies in env.sim.sensor_bodies
+
+
+class HumanoidEnv:
+    def __init__(self, robot: RobotModel, cfg: EnvConfig, library: MotionLibrary | None = None, *, backend=None,
+                 sim=None):
+        self.cfg = cfg
+        self.spec = robot.spec
+        self.sim = sim or build_sim_model(robot, physics_hz=cfg.physics_hz)
+        self.robot = RobotModel(spec=robot.spec, model=self.sim.model, mjcf_path=robot.mjcf_path)
+        self.backend = backend or make_backend(self.sim, cfg.num_envs, cfg.backend, threads=cfg.threads)
+        self.device = self.backend.device
+        self.num_envs = cfg.num_envs
+        self.decimation = cfg.decimation
+        self.dt = 1.0 / cfg.control_hz
+        self.generator = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self._init_indices()
+        self._init_buffers()
+        self.library = library
+        self.motions = MotionStates.from_clips(library.split("train"), self.device) if library else None
+        self.sampler = library.train_sampler(seed=cfg.seed) if library else None
+        self._randomize_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _init_indices(self) -> None:
+        dev, spec, robot = self.device, self.spec, self.robot
+        t = lambda x, dtype=torch.float32: torch.as_tensor(np.asarray(x), dtype=dtype, device=dev)  # noqa: E731
+        self.qpos_addr = t(robot.qpos_addr, torch.long)
+        self.dof_addr = t(robot.dof_addr, torch.long)
+        self.default_pos = t(spec.default_pos)
+        self.action_scale = t(spec.action_scale)
+        self.default_qpos = t(robot.default_qpos())
+        self.ext_parents = t([robot.body_index(e.parent) for e in spec.extended_bodies], torch.long)
+        self.ext_offsets = t([e.offset for e in spec.extended_bodies]).reshape(-1, 3)
+        kb = spec.key_bodies
+        lo, hi = soft_limits(t(robot.joint_limits))
+        feet = [spec.extended(b).parent if spec.extended(b) else b for b in (kb.left_foot, kb.right_foot)]
+        self.aux_indices = AuxIndices(
+            soft_lower=lo, soft_upper=hi, velocity_limit=t(spec.velocity_limit), effort_limit=t(spec.effort_limit),
+            ankle_roll=t([spec.joint_names.index(j) for j in spec.ankle_roll_joints], torch.long),
+            feet_bodies=t([robot.body_index(b) for b in feet], torch.long),
+            feet_sensors=t([self.sim.contact_slot(b) for b in feet], torch.long),
+            undesired_sensors=t([self.sim.contact_slot(b) for b in spec.undesired_contact_bodies], torch.long))
+        self.torso_body = robot.body_index(spec.extended(kb.torso).parent if spec.extended(kb.torso) else kb.torso)
+
+    def _init_buffers(self) -> None:
+        n, N, dev = self.spec.num_joints, self.num_envs, self.device
+        self.last_action = torch.zeros(N, n, device=dev)
+        self.pose_offset = torch.zeros(N, n, device=dev)
+        self.episode_step = torch.zeros(N, dtype=torch.long, device=dev)
+        self.push_timer = torch.zeros(N, device=dev)
+        dims = {"actions": n, "base_ang_vel": 3, "dof_pos": n, "dof_vel": n, "projected_gravity": 3}
+        self.history = {k: torch.zeros(N, self.cfg.history_length, dims[k], device=dev) for k in ob.HISTORY_KEYS}
+
+    def _uniform(self, shape, low: float, high: float) -> torch.Tensor:
+        return low + (high - low) * torch.rand(shape, generator=self.generator, device=self.device)
+
+    def _randomize_model(self) -> None:
+        """Start-up randomisation of per-world model parameters (torso COM, link masses, friction)."""
+        dr, N = self.cfg.domain_rand, self.num_envs
+        if dr.com_offset:
+            ipos = self.backend.model_field("body_ipos").to(self.device)
+            ipos[:, self.torso_body + 1] += self._uniform((N, 3), -dr.com_offset_m, dr.com_offset_m)
+            self.backend.set_model_field("body_ipos", ipos)
+        if dr.link_mass:
+            mass = self.backend.model_field("body_mass").to(self.device)
+            mass[:, 1:] *= self._uniform((N, mass.shape[1] - 1), *dr.link_mass_scale)
+            self.backend.set_model_field("body_mass", mass)
+        if dr.friction:
+            friction = self.backend.model_field("geom_friction").to(self.device)
+            robot_geoms = torch.as_tensor(self.sim.model.geom_bodyid > 0, device=self.device)
+            draw = self._uniform((N, int(robot_geoms.sum())), *dr.friction_range)
+            friction[:, robot_geoms, 0] = draw
+            self.backend.set_model_field("geom_friction", friction)
+
+    # ------------------------------------------------------------------ API
+    @property
+    def observation_dims(self) -> dict[str, int]:
+        n, h = self.spec.num_joints, self.cfg.history_length
+        return {"state": 2 * n + 6, "last_action": n, "history_actor": h * (3 * n + 6),
+                "privileged_state": ob.privileged_dim(len(self.robot.body_names))}
+
+    def reset(self, ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Reset worlds `ids` (all by default) and return the observation of every world."""
+        ids = torch.arange(self.num_envs, device=self.device) if ids is None else ids
+        self._reset(ids)
+        return self._observe(self.backend.state())
+
+    def step(self, action: torch.Tensor) -> StepResult:
+        processed = (action.to(self.device).clamp(-1.0, 1.0) * self.spec.action.clip)
+        target = self.default_pos + self.pose_offset + self.action_scale * processed
+        self.backend.step(target, self.decimation)
+        self._push()
+        state = self.backend.state()
+        bodies = self._bodies(state)
+        aux = auxiliary_terms(self.aux_indices, dof_pos=state.qpos[:, self.qpos_addr],
+                              dof_vel=state.qvel[:, self.dof_addr], torque=state.actuator_force,
+                              action=processed, last_action=self.last_action, body_quat=bodies[1],
+                              body_lin_vel=bodies[2], contact_force=state.contact_force)
+        self.last_action = processed
+        self.episode_step += 1
+        truncated = self.episode_step >= self.cfg.max_episode_steps
+        terminated = torch.zeros_like(truncated)
+        if self.cfg.fall_height_fraction is not None:
+            terminated = state.qpos[:, 2] < self.cfg.fall_height_fraction * self.spec.standing_height
+        obs = self._observe(state)
+        done = torch.nonzero(terminated | truncated).flatten()
+        final = None
+        if done.numel():
+            final = {k: v[done].clone() for k, v in obs.items()}
+            self._reset(done)
+            fresh = self._observe(self.backend.state(), update_history=False)
+            for k in obs:
+                obs[k][done] = fresh[k][done]
+        return StepResult(obs=obs, aux=aux, terminated=terminated, truncated=truncated, final_observation=final,
+                          contact_force=state.contact_force)
+
+    # ------------------------------------------------------------------ internals
+    def _reset(self, ids: torch.Tensor) -> None:
+        n_ids = ids.numel()
+        qpos = self.default_qpos.expand(n_ids, -1).clone()
+        qvel = torch.zeros(n_ids, self.sim.model.nv, device=self.device)
+        if self.motions is not None:
+            clips = torch.as_tensor(self.sampler.sample(n_ids), device=self.device)
+            frames = (torch.rand(n_ids, generator=self.generator, device=self.device)
+                      * self.motions.length[clips]).long()
+            f = self.motions.flat_index(clips, frames)
+            m = self.motions
+            qpos[:, :3], qpos[:, 3:7] = m.root_pos[f], m.root_quat[f]
+            qpos[:, self.qpos_addr] = m.joint_pos[f]
+            qvel[:, :3] = m.root_lin_vel[f]
+            qvel[:, 3:6] = quat.rotate_inverse(m.root_quat[f], m.root_ang_vel[f])  # free joint: local frame
+            qvel[:, self.dof_addr] = m.joint_vel[f]
+            lying = torch.rand(n_ids, generator=self.generator, device=self.device) < self.cfg.lie_down_prob
+            if lying.any():
+                sign = torch.where(torch.rand(n_ids, generator=self.generator, device=self.device) < 0.5, -1.0, 1.0)
+                tilt = quat.about_x(sign * torch.pi / 2)
+                qpos[lying, 3:7] = quat.multiply(tilt[lying], qpos[lying, 3:7])
+                qpos[lying, 2] = self.cfg.lie_down_height_fraction * self.spec.standing_height
+                qvel[lying, :6] = 0.0
+        self.backend.set_state(ids, qpos, qvel)
+        dr = self.cfg.domain_rand
+        self.pose_offset[ids] = (self._uniform((n_ids, self.spec.num_joints), -dr.default_pose_offset_rad,
+                                               dr.default_pose_offset_rad) if dr.default_pose_offset else 0.0)
+        self.last_action[ids] = 0.0
+        self.episode_step[ids] = 0
+        self.push_timer[ids] = self._uniform((n_ids,), *dr.push_interval_s)
+        for buf in self.history.values():
+            buf[ids] = 0.0
+
+    def _push(self) -> None:
+        dr = self.cfg.domain_rand
+        if not dr.push:
+            return
+        self.push_timer -= self.dt
+        ids = torch.nonzero(self.push_timer <= 0).flatten()
+        if ids.numel() == 0:
+            return
+        state = self.backend.state()
+        qvel = state.qvel[ids].to(self.device).clone()
+        qvel[:, :2] += self._uniform((ids.numel(), 2), -dr.push_lin_vel, dr.push_lin_vel)
+        qvel[:, 3:6] += self._uniform((ids.numel(), 3), -dr.push_ang_vel, dr.push_ang_vel)
+        self.backend.set_state(ids, state.qpos[ids], qvel)
+        self.push_timer[ids] = self._uniform((ids.numel(),), *dr.push_interval_s)
+
+    def _bodies(self, state):
+        return ob.extend_bodies(state.body_pos, state.body_quat, state.body_lin_vel, state.body_ang_vel,
+                                self.ext_parents, self.ext_offsets)
+
+    def _observe(self, state, *, update_history: bool = True) -> dict[str, torch.Tensor]:
+        dof_pos = state.qpos[:, self.qpos_addr]
+        terms = ob.proprio_terms(dof_pos - self.default_pos - self.pose_offset, state.qvel[:, self.dof_addr],
+                                 state.qpos[:, 3:7], state.qvel[:, 3:6])
+        noise = self.cfg.noise
+        if noise.enabled:
+            terms = {k: v + self._uniform(v.shape, -getattr(noise, k), getattr(noise, k)) for k, v in terms.items()}
+        current = {**terms, "base_ang_vel": ob.ANG_VEL_SCALE * terms["base_ang_vel"], "actions": self.last_action}
+        history = torch.cat([self.history[k].flatten(1) for k in ob.HISTORY_KEYS], dim=-1)
+        if update_history and self.cfg.history_length:
+            for k in ob.HISTORY_KEYS:
+                self.history[k] = torch.cat([current[k][:, None], self.history[k][:, :-1]], dim=1)
+        return {"state": ob.state_vector(terms), "last_action": self.last_action.clone(), "history_actor": history,
+                "privileged_state": ob.privileged_state(*self._bodies(state))}
+
+    def reference_observations(self, flat_index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Observations of motion frames in the env layout (no noise, no history, last_action 0, joint
+        positions relative to the nominal default pose): expert batches and inference targets."""
+        m = self.motions
+        terms = ob.proprio_terms(m.joint_pos[flat_index] - self.default_pos, m.joint_vel[flat_index],
+                                 m.root_quat[flat_index], quat.rotate_inverse(m.root_quat[flat_index],
+                                                                              m.root_ang_vel[flat_index]))
+        n = flat_index.numel()
+        return {"state": ob.state_vector(terms),
+                "last_action": torch.zeros(n, self.spec.num_joints, device=self.device),
+                "privileged_state": ob.privileged_state(m.body_pos[flat_index], m.body_quat[flat_index],
+                                                        m.body_lin_vel[flat_index], m.body_ang_vel[flat_index])}

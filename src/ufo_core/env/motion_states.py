@@ -1,0 +1,58 @@
+"""Motion frames as flat tensors on the env device: reset states and reference observations.
+
+All training clips of a MotionLibrary (already at the control rate) are concatenated, with per-clip start
+offsets and lengths, so a batch of (clip, frame) draws is one gather.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ufo_core import rotations
+from ufo_core.motion.library import LibraryClip
+
+
+@dataclass
+class MotionStates:
+    start: torch.Tensor  # (C,) first flat index of each clip
+    length: torch.Tensor  # (C,)
+    root_pos: torch.Tensor  # (F, 3)
+    root_quat: torch.Tensor  # (F, 4)
+    root_lin_vel: torch.Tensor  # (F, 3) world
+    root_ang_vel: torch.Tensor  # (F, 3) world
+    joint_pos: torch.Tensor  # (F, n)
+    joint_vel: torch.Tensor  # (F, n)
+    body_pos: torch.Tensor  # (F, B, 3) model + extended bodies
+    body_quat: torch.Tensor  # (F, B, 4)
+    body_lin_vel: torch.Tensor  # (F, B, 3)
+    body_ang_vel: torch.Tensor  # (F, B, 3)
+
+    @classmethod
+    def from_clips(cls, clips: list[LibraryClip], device: torch.device) -> MotionStates:
+        if not clips:
+            raise ValueError("no motion clips to build reset states from")
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in cls.__dataclass_fields__ if k not in ("start", "length")}
+        for c in clips:
+            clip, bodies = c.clip, c.data.bodies
+            parts["root_pos"].append(clip.root_pos)
+            parts["root_quat"].append(clip.root_quat)
+            parts["root_lin_vel"].append(clip.root_lin_vel())
+            parts["root_ang_vel"].append(clip.root_ang_vel())
+            parts["joint_pos"].append(clip.joint_pos)
+            parts["joint_vel"].append(clip.joint_vel())
+            pos, q = bodies.pos.astype(np.float64), rotations.normalize(bodies.quat.astype(np.float64))
+            parts["body_pos"].append(pos)
+            parts["body_quat"].append(q)
+            parts["body_lin_vel"].append(np.gradient(pos, clip.dt, axis=0))
+            parts["body_ang_vel"].append(np.stack([rotations.angular_velocity(q[:, b], clip.dt)
+                                                   for b in range(q.shape[1])], axis=1))
+        lengths = np.array([c.clip.num_frames for c in clips])
+        tensors = {k: torch.as_tensor(np.concatenate(v), dtype=torch.float32, device=device) for k, v in parts.items()}
+        return cls(start=torch.as_tensor(np.concatenate([[0], np.cumsum(lengths)[:-1]]), device=device),
+                   length=torch.as_tensor(lengths, device=device), **tensors)
+
+    def flat_index(self, clip_ids: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+        return self.start[clip_ids] + frames.clamp(max=self.length[clip_ids] - 1)
