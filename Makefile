@@ -9,7 +9,7 @@ $(BIN)/ufo: pyproject.toml plugins/*/pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip setuptools
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e ".[dev]" -e plugins/ufo_robots -e plugins/ufo_fb -e plugins/ufo_tech
+	$(BIN)/pip install -q -e ".[dev,warp]" -e plugins/ufo_robots -e plugins/ufo_fb -e plugins/ufo_tech
 	touch $@
 
 .PHONY: install quickstart test lint

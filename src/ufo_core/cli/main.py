@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from ufo_core import __version__
-from ufo_core.cli import data, robot
+from ufo_core.cli import data, robot, sim
 from ufo_core.cli.common import err_console
 from ufo_core.cli.plugins import plugins
 from ufo_core.cli.quickstart import quickstart
@@ -17,6 +17,7 @@ app = typer.Typer(
 )
 app.add_typer(robot.app, name="robot")
 app.add_typer(data.app, name="data")
+app.add_typer(sim.app, name="sim")
 app.command("plugins")(plugins)
 app.command("quickstart")(quickstart)
 

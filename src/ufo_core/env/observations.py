@@ -25,7 +25,7 @@ _DOWN = (0.0, 0.0, -1.0)
 
 
 def projected_gravity(root_quat: torch.Tensor) -> torch.Tensor:
-    down = torch.tensor(_DOWN, dtype=root_quat.dtype, device=root_quat.device).expand(root_quat.shape[:-1] + (3,))
+    down = torch.tensor(_DOWN, dtype=root_quat.dtype, device=root_quat.device).expand(*root_quat.shape[:-1], 3)
     return quat.rotate_inverse(root_quat, down)
 
 
