@@ -98,7 +98,11 @@ class MujocoWarpBackend:
         self._xpos, self._xquat = wp.to_torch(d.xpos)[:, 1:], wp.to_torch(d.xquat)[:, 1:]
         self._cvel, self._subtree_com = wp.to_torch(d.cvel)[:, 1:], wp.to_torch(d.subtree_com)
         self._actuator_force, self._overflow = wp.to_torch(d.actuator_force), wp.to_torch(d.overflow)
-        self._contact_force = self._sensor_view(wp.to_torch(d.sensordata), sim.contact_sensor_adr)
+        self._sensordata = wp.to_torch(d.sensordata)
+        adr = sim.contact_sensor_adr
+        # The sensors are usually adjacent (a plain view); otherwise state() gathers their values.
+        self._contact_span = (int(adr[0]), len(adr)) if np.array_equal(adr, adr[0] + 3 * np.arange(len(adr))) else None
+        self._contact_index = torch.as_tensor(adr[:, None] + np.arange(3), device=self.device)
         self._root_of = torch.as_tensor(mjm.body_rootid[1:], dtype=torch.long, device=self.device)
         self._fields = {name: wp.to_torch(getattr(self._m, name)) for name in RANDOMIZABLE_FIELDS}
         with self._on_stream():
@@ -123,7 +127,7 @@ class MujocoWarpBackend:
         are computed from them."""
         lin, ang = body_velocities(self._cvel, self._xpos, self._subtree_com, self._root_of)
         return SimState(qpos=self._qpos, qvel=self._qvel, body_pos=self._xpos, body_quat=self._xquat,
-                        body_lin_vel=lin, body_ang_vel=ang, contact_force=self._contact_force(),
+                        body_lin_vel=lin, body_ang_vel=ang, contact_force=self._contact_forces(),
                         actuator_force=self._actuator_force)
 
     def set_model_field(self, name: str, values: torch.Tensor) -> None:
@@ -156,8 +160,8 @@ class MujocoWarpBackend:
         the device, so call it every N steps rather than after every step."""
         flags = self.overflow_flags().cpu().numpy() & int(FATAL_OVERFLOW)
         if flags.any():
-            worlds = np.flatnonzero(flags)
-            kinds = sorted({f.name for f in mjw.OverflowType if _single_bit(f) and np.bitwise_or.reduce(flags) & f})
+            worlds, seen = np.flatnonzero(flags), int(np.bitwise_or.reduce(flags))
+            kinds = [f.name for f in mjw.OverflowType if _single_bit(f) and seen & f]
             raise SimulationFailed(
                 f"MuJoCo-Warp overflowed ({', '.join(kinds)}) in {worlds.size} of {self.num_worlds} worlds "
                 f"(first: {worlds[:8].tolist()}), so contacts or constraints were dropped and the physics is wrong. "
@@ -216,14 +220,12 @@ class MujocoWarpBackend:
             raise ValueError(f"'{name}' is not randomisable; choose from {RANDOMIZABLE_FIELDS}")
         return self._fields[name]
 
-    @staticmethod
-    def _sensor_view(sensordata: torch.Tensor, adr: np.ndarray) -> Callable[[], torch.Tensor]:
-        """(N, S, 3) contact forces from sensordata: a view when the sensors are adjacent, else a gather."""
-        if np.array_equal(adr, adr[0] + 3 * np.arange(len(adr))):
-            view = sensordata[:, adr[0]:adr[0] + 3 * len(adr)].unflatten(1, (len(adr), 3))
-            return lambda: view
-        index = torch.as_tensor(adr[:, None] + np.arange(3), device=sensordata.device)
-        return lambda: sensordata[:, index]
+    def _contact_forces(self) -> torch.Tensor:
+        """(N, S, 3) net contact forces from sensordata."""
+        if self._contact_span is None:
+            return self._sensordata[:, self._contact_index]
+        start, count = self._contact_span
+        return self._sensordata[:, start:start + 3 * count].unflatten(1, (count, 3))
 
 
 def _single_bit(flag: mjw.OverflowType) -> bool:
