@@ -104,7 +104,7 @@ class HumanoidEnv:
             friction = self.backend.model_field("geom_friction").to(self.device)
             robot_geoms = torch.as_tensor(self.sim.model.geom_bodyid > 0, device=self.device)
             draw = self._uniform((N, int(robot_geoms.sum())), *dr.friction_range)
-            friction[:, robot_geoms, 0] = draw
+            friction[:, robot_geoms, 0] = draw.to(friction.dtype)
             self.backend.set_model_field("geom_friction", friction)
 
     # ------------------------------------------------------------------ API
@@ -119,6 +119,10 @@ class HumanoidEnv:
         ids = torch.arange(self.num_envs, device=self.device) if ids is None else ids
         self._reset(ids)
         return self._observe(self.backend.state())
+
+    def observe(self) -> dict[str, torch.Tensor]:
+        """The observation of the current state, leaving the history as it is (for inspection)."""
+        return self._observe(self.backend.state(), history_rows=torch.zeros(0, dtype=torch.long, device=self.device))
 
     def step(self, action: torch.Tensor) -> StepResult:
         processed = (action.to(self.device).clamp(-1.0, 1.0) * self.spec.action.clip)
@@ -143,7 +147,7 @@ class HumanoidEnv:
         if done.numel():
             final = {k: v[done].clone() for k, v in obs.items()}
             self._reset(done)
-            fresh = self._observe(self.backend.state(), update_history=False)
+            fresh = self._observe(self.backend.state(), history_rows=done)
             for k in obs:
                 obs[k][done] = fresh[k][done]
         return StepResult(obs=obs, aux=aux, terminated=terminated, truncated=truncated, final_observation=final,
@@ -201,7 +205,9 @@ class HumanoidEnv:
         return ob.extend_bodies(state.body_pos, state.body_quat, state.body_lin_vel, state.body_ang_vel,
                                 self.ext_parents, self.ext_offsets)
 
-    def _observe(self, state, *, update_history: bool = True) -> dict[str, torch.Tensor]:
+    def _observe(self, state, *, history_rows: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Observations of every world; the current terms then enter the history of `history_rows` (all
+        worlds by default), so that a world reset inside `step` starts its history like `reset` does."""
         dof_pos = state.qpos[:, self.qpos_addr]
         terms = ob.proprio_terms(dof_pos - self.default_pos - self.pose_offset, state.qvel[:, self.dof_addr],
                                  state.qpos[:, 3:7], state.qvel[:, 3:6])
@@ -210,9 +216,11 @@ class HumanoidEnv:
             terms = {k: v + self._uniform(v.shape, -getattr(noise, k), getattr(noise, k)) for k, v in terms.items()}
         current = {**terms, "base_ang_vel": ob.ANG_VEL_SCALE * terms["base_ang_vel"], "actions": self.last_action}
         history = torch.cat([self.history[k].flatten(1) for k in ob.HISTORY_KEYS], dim=-1)
-        if update_history and self.cfg.history_length:
+        if self.cfg.history_length:
+            rows = slice(None) if history_rows is None else history_rows
             for k in ob.HISTORY_KEYS:
-                self.history[k] = torch.cat([current[k][:, None], self.history[k][:, :-1]], dim=1)
+                buf = self.history[k]
+                buf[rows] = torch.cat([current[k][rows, None], buf[rows, :-1]], dim=1)
         return {"state": ob.state_vector(terms), "last_action": self.last_action.clone(), "history_actor": history,
                 "privileged_state": ob.privileged_state(*self._bodies(state))}
 

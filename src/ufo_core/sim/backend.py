@@ -28,7 +28,8 @@ class SimState:
     body_quat: torch.Tensor  # (N, B, 4)
     body_lin_vel: torch.Tensor  # (N, B, 3)
     body_ang_vel: torch.Tensor  # (N, B, 3)
-    contact_force: torch.Tensor  # (N, S, 3): net contact force on each sensed body (SimModel.sensor_bodies)
+    contact_force: torch.Tensor  # (N, S, 3): net contact force on each sensed body (SimModel.sensor_bodies), world
+    # frame: + z for a foot standing on the floor
     actuator_force: torch.Tensor  # (N, nu): the PD torques after clamping
 
 
@@ -50,7 +51,8 @@ class SimBackend(Protocol):
         """Per-world values (N, ...) of a model field in RANDOMIZABLE_FIELDS."""
 
     def model_field(self, name: str) -> torch.Tensor:
-        """Current per-world values (N, ...) of a model field in RANDOMIZABLE_FIELDS."""
+        """Current per-world values (N, ...) of a model field in RANDOMIZABLE_FIELDS, at the backend's native
+        precision (float64 on the CPU), so that unchanged entries survive a write-back exactly."""
 
 
 def body_velocities(cvel: torch.Tensor, body_pos: torch.Tensor, subtree_com: torch.Tensor,

@@ -11,7 +11,7 @@ from mujoco import batch as mjbatch
 
 from ufo_core.errors import UfoError
 from ufo_core.sim.backend import RANDOMIZABLE_FIELDS, SimState, body_velocities
-from ufo_core.sim.model_builder import SimModel
+from ufo_core.sim.model_builder import CONTACT_SENSOR_SIGN, SimModel
 
 
 class SimulationFailed(UfoError):
@@ -55,7 +55,7 @@ class MujocoCpuBackend:
 
         body_pos, cvel, com = get("xpos")[:, 1:], get("cvel")[:, 1:], get("subtree_com")
         lin, ang = body_velocities(cvel, body_pos, com, self._root_of)
-        sensors = torch.tensor(b.bind("sensordata")[:, self._sensor], dtype=torch.float32)
+        sensors = CONTACT_SENSOR_SIGN * torch.tensor(b.bind("sensordata")[:, self._sensor], dtype=torch.float32)
         return SimState(qpos=get("qpos"), qvel=get("qvel"), body_pos=body_pos, body_quat=get("xquat")[:, 1:],
                         body_lin_vel=lin, body_ang_vel=ang, contact_force=sensors,
                         actuator_force=get("actuator_force"))
@@ -66,7 +66,8 @@ class MujocoCpuBackend:
         self._batch.set_const()
 
     def model_field(self, name: str) -> torch.Tensor:
-        return torch.from_numpy(np.array(self._field(name))).float()
+        """float64, so that writing back values a randomisation left alone changes nothing."""
+        return torch.from_numpy(np.array(self._field(name)))
 
     def _field(self, name: str) -> np.ndarray:
         if name not in RANDOMIZABLE_FIELDS:

@@ -6,6 +6,11 @@ joint armature and friction come from the spec, the physics rate is set, a floor
 none, and a net contact-force sensor is attached to each body the environment watches (feet, contact and
 undesired-contact bodies). For training, mesh colliders are replaced by fitted primitives and visual
 geometry is dropped (`ufo_core.robot.simplify`); the rendering model keeps the meshes.
+
+Fitted primitives are a little larger than the meshes, so neighbouring links (hip roll in the pelvis, elbow
+and wrist, shoulder and torso on G1) can overlap in the default pose and would push each other with kN
+forces. Every pair of robot bodies whose colliders touch in the default pose is therefore excluded from
+collision (`SimModel.excluded_pairs` lists them); the reference model excludes the same G1 pairs by hand.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ JOINT_FRICTIONLOSS = 0.01
 #: Solver settings of the reference (mjlab defaults): Newton, implicitfast integration.
 SOLVER_ITERATIONS, LINESEARCH_ITERATIONS = 100, 50
 _FORCE_NET = (2, 3, 1)  # contact sensor intprm: data = force, reduce = net force, one result
+#: MuJoCo's net contact-force sensor reports the force the body exerts (world frame); ufo reports the force on it.
+CONTACT_SENSOR_SIGN = -1.0
 
 
 @dataclass(frozen=True)
@@ -32,6 +39,7 @@ class SimModel:
     physics_hz: float
     sensor_bodies: list[str]  # bodies with a net-contact-force sensor, in sensordata order
     contact_sensor_adr: np.ndarray  # sensordata address of each of those sensors (3 values each)
+    excluded_pairs: list[tuple[str, str]]  # robot body pairs whose colliders overlap in the default pose
 
     def contact_slot(self, body: str) -> int:
         return self.sensor_bodies.index(body)
@@ -87,7 +95,26 @@ def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_trainin
     for name in bodies:
         spec.add_sensor(name=f"contact_{name}", type=mujoco.mjtSensor.mjSENS_CONTACT,
                         objtype=mujoco.mjtObj.mjOBJ_BODY, objname=name, intprm=list(_FORCE_NET))
+    excluded = _overlapping_pairs(spec.compile(), robot)
+    for a, b in excluded:
+        spec.add_exclude(bodyname1=a, bodyname2=b)
     model = spec.compile()
     adr = np.array([model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"contact_{b}")]
                     for b in bodies])
-    return SimModel(model=model, physics_hz=physics_hz, sensor_bodies=bodies, contact_sensor_adr=adr)
+    return SimModel(model=model, physics_hz=physics_hz, sensor_bodies=bodies, contact_sensor_adr=adr,
+                    excluded_pairs=excluded)
+
+
+def _overlapping_pairs(model: mujoco.MjModel, robot: RobotModel) -> list[tuple[str, str]]:
+    """Robot body pairs in contact with each other in the default pose."""
+    data = mujoco.MjData(model)
+    indexed = RobotModel(spec=robot.spec, model=model, mjcf_path=robot.mjcf_path)
+    data.qpos[:] = indexed.default_qpos()
+    data.qpos[2] += 1.0  # lift off the floor: only robot-robot contacts count
+    mujoco.mj_forward(model, data)
+    pairs = set()
+    for c in data.contact[: data.ncon]:
+        b1, b2 = model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]
+        if b1 > 0 and b2 > 0:
+            pairs.add(tuple(sorted((model.body(b1).name, model.body(b2).name))))
+    return sorted(pairs)

@@ -161,18 +161,27 @@ class MujocoWarpBackend:
         flags = self.overflow_flags().cpu().numpy() & int(FATAL_OVERFLOW)
         if flags.any():
             worlds, seen = np.flatnonzero(flags), int(np.bitwise_or.reduce(flags))
-            kinds = [f.name for f in mjw.OverflowType if _single_bit(f) and seen & f]
+            kinds = [f for f in mjw.OverflowType if _single_bit(f) and seen & f]
+            advice = dict.fromkeys(self._remedy(f) for f in kinds)
             raise SimulationFailed(
-                f"MuJoCo-Warp overflowed ({', '.join(kinds)}) in {worlds.size} of {self.num_worlds} worlds "
-                f"(first: {worlds[:8].tolist()}), so contacts or constraints were dropped and the physics is wrong. "
-                f"Raise nconmax (contacts per world, now {self.nconmax}) for BROADPHASE/NARROWPHASE/CCD, or njmax "
-                f"(constraint rows per world, now {self.njmax}) for NEFC/NJMAX_NNZ.")
+                f"MuJoCo-Warp overflowed ({', '.join(f.name for f in kinds)}) in {worlds.size} of {self.num_worlds} "
+                f"worlds (first: {worlds[:8].tolist()}): contacts or constraints were dropped, so the physics is "
+                f"wrong. Raise {' and '.join(advice)}.")
         with self._on_stream():
             bad = ~(torch.isfinite(self._qpos).all(1) & torch.isfinite(self._qvel).all(1))
         if bad.any():
             worlds = torch.nonzero(bad).flatten().cpu()
             raise SimulationFailed(f"MuJoCo-Warp diverged (non-finite state) in {worlds.numel()} worlds "
                                    f"(first: {worlds[:8].tolist()})")
+
+    def _remedy(self, flag: mjw.OverflowType) -> str:
+        if flag in (mjw.OverflowType.NEFC, mjw.OverflowType.NJMAX_NNZ):
+            return f"njmax (constraint rows per world, now {self.njmax})"
+        if flag in (mjw.OverflowType.BROADPHASE, mjw.OverflowType.NARROWPHASE, mjw.OverflowType.CCD):
+            return f"nconmax (contacts per world, now {self.nconmax})"
+        if flag == mjw.OverflowType.CONTACT_MATCH:
+            return f"the model numeric 'contact_sensor_maxmatch' (now {self._m.opt.contact_sensor_maxmatch})"
+        return f"the mjwarp limit behind {flag.name}"
 
     # ------------------------------------------------------------------ internals
     def _velocity_stage(self) -> None:
