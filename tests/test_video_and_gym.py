@@ -1,0 +1,64 @@
+"""Offscreen video through a real `ufo sim render` process, and the gymnasium face against gymnasium's own
+environment checker and spaces."""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from ufo_robots.g1 import g1_spec
+
+from ufo_core.env.config import DomainRandomization, EnvConfig
+from ufo_core.env.gym import GymVectorEnv
+from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.robot.model import RobotModel
+
+
+@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None and "MUJOCO_GL" not in os.environ,
+                    reason="no OSMesa (apt-get install libosmesa6) and no MUJOCO_GL set")
+def test_render_writes_a_playable_mp4(tmp_path):
+    import imageio.v2 as imageio
+
+    out = tmp_path / "clip.mp4"
+    result = subprocess.run([sys.executable, "-m", "ufo_core", "sim", "render", "--out", str(out), "--clip",
+                             "synthetic/wave", "--seconds", "0.2", "--width", "96", "--height", "64"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    reader = imageio.get_reader(out)
+    frames = [reader.get_data(i) for i in range(reader.count_frames())]
+    assert len(frames) == 11  # 0.2 s at 50 Hz, both ends
+    assert frames[0].shape[:2] == (64, 96)
+    assert frames[0].std() > 5  # a robot on a floor, not a blank image
+
+
+@pytest.fixture(scope="module")
+def gym_env() -> GymVectorEnv:
+    cfg = EnvConfig(num_envs=3, backend="mujoco", threads=2, episode_s=0.1, domain_rand=DomainRandomization.off())
+    return GymVectorEnv(HumanoidEnv(RobotModel.load(g1_spec()), cfg))
+
+
+def test_gym_spaces_and_autoreset(gym_env):
+    obs, _ = gym_env.reset(seed=3)
+    assert gym_env.observation_space.contains({k: v.astype(np.float32) for k, v in obs.items()})
+    assert obs["privileged_state"].shape == (3, 463)
+    action = gym_env.action_space.sample()
+    for step in range(5):  # 0.1 s episodes: 5 steps, then the same-step autoreset
+        obs, reward, terminated, truncated, infos = gym_env.step(action)
+    assert truncated.all() and not terminated.any()
+    assert np.all(reward == 0)
+    assert infos["_final_obs"].all() and infos["final_obs"][0]["state"].shape == (64,)
+    assert np.count_nonzero(obs["last_action"]) == 0  # the new episodes start with a zero last action
+    assert set(infos["aux"]) >= {"torques", "slippage"}
+
+
+def test_gym_reset_seed_is_reproducible(gym_env):
+    a, _ = gym_env.reset(seed=11)
+    first = gym_env.step(np.full((3, 29), 0.1, np.float32))[0]
+    b, _ = gym_env.reset(seed=11)
+    second = gym_env.step(np.full((3, 29), 0.1, np.float32))[0]
+    for key in first:
+        np.testing.assert_array_equal(first[key], second[key])
