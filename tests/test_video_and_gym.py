@@ -46,7 +46,7 @@ def test_gym_spaces_and_autoreset(gym_env):
     assert gym_env.observation_space.contains({k: v.astype(np.float32) for k, v in obs.items()})
     assert obs["privileged_state"].shape == (3, 463)
     action = gym_env.action_space.sample()
-    for step in range(5):  # 0.1 s episodes: 5 steps, then the same-step autoreset
+    for _ in range(5):  # 0.1 s episodes: 5 steps, then the same-step autoreset
         obs, reward, terminated, truncated, infos = gym_env.step(action)
     assert truncated.all() and not terminated.any()
     assert np.all(reward == 0)
@@ -56,9 +56,9 @@ def test_gym_spaces_and_autoreset(gym_env):
 
 
 def test_gym_reset_seed_is_reproducible(gym_env):
-    a, _ = gym_env.reset(seed=11)
+    gym_env.reset(seed=11)
     first = gym_env.step(np.full((3, 29), 0.1, np.float32))[0]
-    b, _ = gym_env.reset(seed=11)
+    gym_env.reset(seed=11)
     second = gym_env.step(np.full((3, 29), 0.1, np.float32))[0]
     for key in first:
         np.testing.assert_array_equal(first[key], second[key])
