@@ -56,6 +56,8 @@ class EnvConfig(StrictModel):
     noise: ObservationNoise = ObservationNoise()
     domain_rand: DomainRandomization = DomainRandomization()
     seed: int = 0
+    #: control steps between simulator health checks (overflow, non-finite state); each check waits for the GPU
+    check_every: int = Field(100, ge=1)
     threads: int | None = None  # CPU backend threads (default: all cores)
 
     @property

@@ -83,6 +83,7 @@ class HumanoidEnv:
         self.pose_offset = torch.zeros(N, n, device=dev)
         self.episode_step = torch.zeros(N, dtype=torch.long, device=dev)
         self.push_timer = torch.zeros(N, device=dev)
+        self.steps_taken = 0
         dims = {"actions": n, "base_ang_vel": 3, "dof_pos": n, "dof_vel": n, "projected_gravity": 3}
         self.history = {k: torch.zeros(N, self.cfg.history_length, dims[k], device=dev) for k in ob.HISTORY_KEYS}
 
@@ -128,6 +129,9 @@ class HumanoidEnv:
         processed = (action.to(self.device).clamp(-1.0, 1.0) * self.spec.action.clip)
         target = self.default_pos + self.pose_offset + self.action_scale * processed
         self.backend.step(target, self.decimation)
+        self.steps_taken += 1
+        if self.steps_taken % self.cfg.check_every == 0:
+            self.backend.check()
         self._push()
         state = self.backend.state()
         bodies = self._bodies(state)

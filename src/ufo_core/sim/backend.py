@@ -47,6 +47,10 @@ class SimBackend(Protocol):
     def state(self) -> SimState:
         """The current state of every world (positions and velocities at the same instant)."""
 
+    def check(self) -> None:
+        """Raise if any world's physics is wrong (buffer overflow, non-finite state). May wait for the device:
+        the environment calls it every `EnvConfig.check_every` steps, not after each step."""
+
     def set_model_field(self, name: str, values: torch.Tensor) -> None:
         """Per-world values (N, ...) of a model field in RANDOMIZABLE_FIELDS."""
 

@@ -60,6 +60,13 @@ class MujocoCpuBackend:
                         body_lin_vel=lin, body_ang_vel=ang, contact_force=sensors,
                         actuator_force=get("actuator_force"))
 
+    def check(self) -> None:
+        """Raise SimulationFailed if a world's state is not finite. (MuJoCo C sizes its buffers dynamically,
+        so there is no contact overflow to report here; failures inside a step already raise.)"""
+        bad = ~(np.isfinite(self._qpos).all(axis=1) & np.isfinite(self._qvel).all(axis=1))
+        if bad.any():
+            raise SimulationFailed(f"MuJoCo diverged (non-finite state) in worlds {np.flatnonzero(bad)[:8].tolist()}")
+
     def set_model_field(self, name: str, values: torch.Tensor) -> None:
         field = self._field(name)
         field[:] = values.cpu().double().numpy().reshape(field.shape)

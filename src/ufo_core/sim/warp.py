@@ -65,9 +65,10 @@ def cuda_available() -> bool:
 
 
 class MujocoWarpBackend:
-    """`num_worlds` worlds of `sim` in MuJoCo-Warp. `nconmax` (contacts) and `njmax` (constraint rows) are
-    per world: contacts share one pool of num_worlds·nconmax, constraint rows are capped per world. 64/300
-    hold for the G1; if they are exceeded, `check()` raises."""
+    """`num_worlds` worlds of `sim` in MuJoCo-Warp on warp `device` (default: cuda:0 if there is one, else
+    cpu). `nconmax` (contacts) and `njmax` (constraint rows) are per world: contacts share one pool of
+    num_worlds·nconmax, constraint rows are capped per world. 64/300 hold for the G1; if they are exceeded,
+    `check()` raises. `graph=False` runs the kernels directly on CUDA too (for debugging)."""
 
     def __init__(self, sim: SimModel, num_worlds: int, *, device: str | None = None, nconmax: int = 64,
                  njmax: int = 300, graph: bool = True):
@@ -99,9 +100,11 @@ class MujocoWarpBackend:
         self._cvel, self._subtree_com = wp.to_torch(d.cvel)[:, 1:], wp.to_torch(d.subtree_com)
         self._actuator_force, self._overflow = wp.to_torch(d.actuator_force), wp.to_torch(d.overflow)
         self._sensordata = wp.to_torch(d.sensordata)
-        adr = sim.contact_sensor_adr
-        # The sensors are usually adjacent (a plain view); otherwise state() gathers their values.
-        self._contact_span = (int(adr[0]), len(adr)) if np.array_equal(adr, adr[0] + 3 * np.arange(len(adr))) else None
+        adr, count = sim.contact_sensor_adr, len(sim.contact_sensor_adr)
+        # The sensors are usually adjacent, which makes their forces a plain view; otherwise state() gathers.
+        adjacent = count > 0 and np.array_equal(adr, adr[0] + 3 * np.arange(count))
+        self._contact_view = (self._sensordata[:, adr[0]:adr[0] + 3 * count].unflatten(1, (count, 3))
+                              if adjacent else None)
         self._contact_index = torch.as_tensor(adr[:, None] + np.arange(3), device=self.device)
         self._root_of = torch.as_tensor(mjm.body_rootid[1:], dtype=torch.long, device=self.device)
         self._fields = {name: wp.to_torch(getattr(self._m, name)) for name in RANDOMIZABLE_FIELDS}
@@ -139,7 +142,7 @@ class MujocoWarpBackend:
                 # set_const leaves subtree_com at the new masses but cvel about the old ones.
                 self._velocity_stage()
                 if self._stream is not None:
-                    self._stream.synchronize()  # set_const's scratch arrays are freed when this returns
+                    self._stream.synchronize()  # set_const's scratch arrays must be done with before they go
 
     def model_field(self, name: str) -> torch.Tensor:
         with self._on_stream():
@@ -160,8 +163,8 @@ class MujocoWarpBackend:
         the device, so call it every N steps rather than after every step."""
         flags = self.overflow_flags().cpu().numpy() & int(FATAL_OVERFLOW)
         if flags.any():
-            worlds, seen = np.flatnonzero(flags), int(np.bitwise_or.reduce(flags))
-            kinds = [f for f in mjw.OverflowType if _single_bit(f) and seen & f]
+            worlds = np.flatnonzero(flags)
+            kinds = list(mjw.OverflowType(int(np.bitwise_or.reduce(flags))))  # the single flags that are set
             advice = dict.fromkeys(self._remedy(f) for f in kinds)
             raise SimulationFailed(
                 f"MuJoCo-Warp overflowed ({', '.join(f.name for f in kinds)}) in {worlds.size} of {self.num_worlds} "
@@ -208,7 +211,7 @@ class MujocoWarpBackend:
             wp.capture_launch(graph, stream=self._wp_stream)
             return
         stage()
-        self._stream.synchronize()  # let the first run's scratch arrays go before capture starts
+        self._stream.synchronize()  # the direct run's scratch arrays must be done with before they go
         with wp.ScopedCapture(device=self._wp_device, stream=self._wp_stream, force_module_load=False) as capture:
             stage()
         self._graphs[key] = capture.graph
@@ -231,11 +234,7 @@ class MujocoWarpBackend:
 
     def _contact_forces(self) -> torch.Tensor:
         """(N, S, 3) net contact forces from sensordata."""
-        if self._contact_span is None:
-            return self._sensordata[:, self._contact_index]
-        start, count = self._contact_span
-        return self._sensordata[:, start:start + 3 * count].unflatten(1, (count, 3))
+        if self._contact_view is not None:
+            return self._contact_view
+        return self._sensordata[:, self._contact_index]
 
-
-def _single_bit(flag: mjw.OverflowType) -> bool:
-    return flag.value > 0 and flag.value & (flag.value - 1) == 0
