@@ -18,12 +18,17 @@ import pytest
 import torch
 
 pytest.importorskip("mujoco_warp")
+import warp as wp
 
-from ufo_core.sim.cpu import MujocoCpuBackend, SimulationFailed
+from ufo_core.sim.backend import SimulationFailed
+from ufo_core.sim.cpu import MujocoCpuBackend
 from ufo_core.sim.warp import MujocoWarpBackend, cuda_available
 
 # Warp reads this when it initialises, which happens lazily, on the first backend.
 os.environ.setdefault("WARP_CACHE_PATH", str(Path.home() / ".cache" / "ufo" / "warp"))
+# LLVM's default inlining instead of warp's aggressive CPU defaults: on a 2-core machine the cold compile of
+# the G1 kernels takes about 50 s instead of 65-80 s, and the kernels even run a little faster.
+wp.config.cpu_compiler_flags = "-march=native"
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIP = ROOT.parent / "shared" / "data" / "motions" / "lafan1_g1" / "walk1_subject1.csv"

@@ -12,10 +12,15 @@ from typing import Protocol
 
 import torch
 
+from ufo_core.errors import UfoError
 from ufo_core.sim.model_builder import SimModel
 
 #: Model fields a backend can set per world (domain randomisation), with their per-world shapes.
 RANDOMIZABLE_FIELDS = ("body_mass", "body_ipos", "geom_friction")
+
+
+class SimulationFailed(UfoError):
+    """The simulator reported wrong physics: a diverged (non-finite) state or an overflowed buffer."""
 
 
 @dataclass

@@ -9,13 +9,8 @@ import numpy as np
 import torch
 from mujoco import batch as mjbatch
 
-from ufo_core.errors import UfoError
-from ufo_core.sim.backend import RANDOMIZABLE_FIELDS, SimState, body_velocities
+from ufo_core.sim.backend import RANDOMIZABLE_FIELDS, SimState, SimulationFailed, body_velocities
 from ufo_core.sim.model_builder import CONTACT_SENSOR_SIGN, SimModel
-
-
-class SimulationFailed(UfoError):
-    """MuJoCo reported an error (e.g. a diverged state) in some worlds."""
 
 
 class MujocoCpuBackend:

@@ -25,9 +25,8 @@ import numpy as np
 import torch
 import warp as wp
 
-from ufo_core.sim.backend import RANDOMIZABLE_FIELDS, SimState, body_velocities
-from ufo_core.sim.cpu import SimulationFailed
-from ufo_core.sim.model_builder import SimModel
+from ufo_core.sim.backend import RANDOMIZABLE_FIELDS, SimState, SimulationFailed, body_velocities
+from ufo_core.sim.model_builder import CONTACT_SENSOR_SIGN, SimModel
 
 # warp 1.19 has no `config.quiet`; its banner is logged at INFO level when warp initialises (lazily).
 wp.config.log_level = wp.LOG_WARNING
@@ -233,8 +232,7 @@ class MujocoWarpBackend:
         return self._fields[name]
 
     def _contact_forces(self) -> torch.Tensor:
-        """(N, S, 3) net contact forces from sensordata."""
-        if self._contact_view is not None:
-            return self._contact_view
-        return self._sensordata[:, self._contact_index]
+        """(N, S, 3) net contact forces on the sensed bodies, from sensordata (which holds minus that)."""
+        raw = self._contact_view if self._contact_view is not None else self._sensordata[:, self._contact_index]
+        return CONTACT_SENSOR_SIGN * raw
 
