@@ -20,12 +20,9 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from ufo_robots.g1 import g1_spec
 
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
-from ufo_core.robot.model import RobotModel
-from ufo_core.sim.model_builder import build_sim_model
 
 N_JOINTS = 29
 CLIP = 5.0
@@ -123,16 +120,6 @@ def kinematics(model, qpos) -> mujoco.MjData:
 
 
 # ---------------------------------------------------------------------------------------------- fixtures
-
-
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel.load(g1_spec())
-
-
-@pytest.fixture(scope="module")
-def sim(robot):
-    return build_sim_model(robot)
 
 
 @pytest.fixture(scope="module")

@@ -11,13 +11,10 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from ufo_robots.g1 import g1_spec
 
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.motion.library import MotionLibrary
-from ufo_core.robot.model import RobotModel
-from ufo_core.sim.model_builder import build_sim_model
 
 N_JOINTS = 29
 N_BODIES = 31  # 30 MJCF bodies + the extended head
@@ -88,16 +85,6 @@ def mj_data(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> mujoco
 
 
 # ---------------------------------------------------------------------------------------------- fixtures
-
-
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel.load(g1_spec())
-
-
-@pytest.fixture(scope="module")
-def sim(robot):
-    return build_sim_model(robot)
 
 
 @pytest.fixture(scope="module")

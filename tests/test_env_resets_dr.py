@@ -14,15 +14,12 @@ import mujoco
 import numpy as np
 import pytest
 import torch
-from ufo_robots.g1 import g1_spec
 
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.motion.cache import MotionCache
 from ufo_core.motion.library import MotionLibrary
 from ufo_core.motion.manifest import DatasetEntry, Manifest
-from ufo_core.robot.model import RobotModel
-from ufo_core.sim.model_builder import build_sim_model
 
 MOTIONS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "motions"
 LAFAN = MOTIONS / "lafan1_g1"
@@ -64,16 +61,6 @@ def zeros(n: int) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------------------------------------- fixtures
-
-
-@pytest.fixture(scope="module")
-def robot() -> RobotModel:
-    return RobotModel.load(g1_spec())
-
-
-@pytest.fixture(scope="module")
-def sim(robot):
-    return build_sim_model(robot)
 
 
 @pytest.fixture(scope="module")
