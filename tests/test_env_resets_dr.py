@@ -331,18 +331,15 @@ def test_push_changes_only_the_root_velocity(robot, sim):
         plain.step(zeros(3))
         sa, sb = pushed.backend.state(), plain.backend.state()
         torch.testing.assert_close(sa.qpos, sb.qpos, atol=0, rtol=0)
-        torch.testing.assert_close(sa.body_pos, sb.body_pos, atol=1e-6, rtol=0)  # float32 rounding, see below
+        torch.testing.assert_close(sa.body_pos, sb.body_pos, atol=0, rtol=0)
         dv = (sa.qvel - sb.qvel).double()
         assert torch.all(dv[:, [0, 1, 3, 4, 5]].abs() <= 0.5 + 1e-6)
         assert torch.all(dv[:, [0, 1, 3, 4, 5]] != 0)
         assert torch.count_nonzero(dv[:, 2]) == 0 and torch.count_nonzero(dv[:, 6:]) == 0
-        plain.backend.set_state(torch.arange(3), sa.qpos, sa.qvel)  # continue both from the pushed state
+        exact = (torch.from_numpy(np.array(pushed.backend._qpos)), torch.from_numpy(np.array(pushed.backend._qvel)))
+        plain.backend.set_state(torch.arange(3), *exact)  # continue both from the pushed state, in doubles
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "HumanoidEnv._push reads the state as float32 (backend.state()) and writes qpos and qvel back with "
-    "set_state, so a push also rounds the pushed worlds' positions and joint velocities to float32 "
-    "(relative 6e-8; body positions then move by ~1e-7 m) instead of changing the root velocity only."))
 def test_push_keeps_positions_bit_exact(robot, sim):
     pushed = HumanoidEnv(robot, config(2, dr=only(push=True, push_interval_s=[DT, DT])), sim=sim)
     plain = HumanoidEnv(robot, config(2), sim=sim)

@@ -198,11 +198,10 @@ class HumanoidEnv:
         ids = torch.nonzero(self.push_timer <= 0).flatten()
         if ids.numel() == 0:
             return
-        state = self.backend.state()
-        qvel = state.qvel[ids].to(self.device).clone()
-        qvel[:, :2] += self._uniform((ids.numel(), 2), -dr.push_lin_vel, dr.push_lin_vel)
-        qvel[:, 3:6] += self._uniform((ids.numel(), 3), -dr.push_ang_vel, dr.push_ang_vel)
-        self.backend.set_state(ids, state.qpos[ids], qvel)
+        delta = torch.zeros(ids.numel(), self.sim.model.nv, device=self.device)
+        delta[:, :2] = self._uniform((ids.numel(), 2), -dr.push_lin_vel, dr.push_lin_vel)
+        delta[:, 3:6] = self._uniform((ids.numel(), 3), -dr.push_ang_vel, dr.push_ang_vel)
+        self.backend.add_velocity(ids, delta)
         self.push_timer[ids] = self._uniform((ids.numel(),), *dr.push_interval_s)
 
     def _bodies(self, state):

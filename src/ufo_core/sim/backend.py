@@ -46,6 +46,9 @@ class SimBackend(Protocol):
     def set_state(self, ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         """Overwrite the state of worlds `ids` and recompute their kinematics and velocities."""
 
+    def add_velocity(self, ids: torch.Tensor, delta: torch.Tensor) -> None:
+        """qvel[ids] += delta (k, nv), positions untouched, velocities recomputed: a push."""
+
     def step(self, ctrl: torch.Tensor, substeps: int) -> None:
         """Hold the PD targets `ctrl` (N, nu) for `substeps` physics steps in every world."""
 

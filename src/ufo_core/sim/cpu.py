@@ -32,6 +32,11 @@ class MujocoCpuBackend:
         self._qvel[idx] = qvel.cpu().double().numpy()
         self._run(self._batch.forward, idx, stage=mujoco.mjtStage.mjSTAGE_VEL.value)
 
+    def add_velocity(self, ids: torch.Tensor, delta: torch.Tensor) -> None:
+        idx = ids.cpu().numpy()
+        self._qvel[idx] += delta.cpu().double().numpy()
+        self._run(self._batch.forward, idx, stage=mujoco.mjtStage.mjSTAGE_VEL.value)
+
     def step(self, ctrl: torch.Tensor, substeps: int) -> None:
         self._ctrl[:] = ctrl.cpu().double().numpy()
         self._run(self._batch.step, None, nstep=substeps, stage=mujoco.mjtStage.mjSTAGE_VEL.value)

@@ -119,6 +119,12 @@ class MujocoWarpBackend:
             # All worlds are recomputed; for the others this reproduces what they already hold.
             self._run("velocity", self._velocity_stage)
 
+    def add_velocity(self, ids: torch.Tensor, delta: torch.Tensor) -> None:
+        with self._on_stream():
+            ids = ids.to(self.device, torch.long)
+            self._qvel[ids] += delta.to(self.device, torch.float32)
+            self._run("velocity", self._velocity_stage)
+
     def step(self, ctrl: torch.Tensor, substeps: int) -> None:
         with self._on_stream():
             self._ctrl.copy_(ctrl)
