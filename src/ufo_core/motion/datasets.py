@@ -6,32 +6,44 @@ the data: several datasets are licensed non-commercial / no-derivatives, so user
 original source themselves and ufo merely checks that what arrived is exactly the pinned file.
 
 Files land in `<root>/<dataset>/` where root is `dest_root`, else `$UFO_DATA_DIR`, else
-`~/.cache/ufo/datasets`. Every file is streamed to a temporary file next to its destination, checked, and
-renamed into place, so an interrupted or corrupted download never leaves a file under its real name and a
-re-run only downloads what is missing. A mirror (`base_url` or `$UFO_DATASET_MIRROR`: http, https or file
-URL) serves the files under their local names, i.e. it is a copy of a fetched dataset folder; a `{name}`
-in the mirror URL is replaced by the dataset name so one mirror can serve every dataset.
+`~/.cache/ufo/datasets`. The transfer itself is `ufo_core.download`'s: every file is streamed to a temporary
+file next to its destination, checked, and renamed into place, so an interrupted or corrupted download never
+leaves a file under its real name and a re-run only downloads what is missing. A mirror (`base_url` or
+`$UFO_DATASET_MIRROR`: http, https or file URL) serves the files under their local names, i.e. it is a copy
+of a fetched dataset folder; a `{name}` in the mirror URL is replaced by the dataset name so one mirror can
+serve every dataset.
 """
 
 from __future__ import annotations
 
 import difflib
-import hashlib
 import os
-import tempfile
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
-from http.client import HTTPException
-from pathlib import Path, PurePosixPath
-from typing import BinaryIO
-from urllib.error import HTTPError, URLError
-from urllib.parse import quote, urlparse
-from urllib.request import Request, urlopen
+from pathlib import Path
 
 from pydantic import Field, field_validator, model_validator
 
 from ufo_core.config import StrictModel, atomic_write_text
-from ufo_core.errors import UfoError
+from ufo_core.download import (
+    SHA1_PATTERN,
+    SHA256_PATTERN,
+    URL_SCHEMES,
+    FetchError,
+    ProgressCallback,
+    RemoteFile,
+    check_base_url,
+    check_relative_path,
+    fetch_files,
+    is_intact,
+    join_url,
+    scheme_ok,
+)
+
+# The errors of the shared downloader are part of this module's API (`ufo_core.motion.datasets.OfflineError`).
+from ufo_core.download import ChecksumMismatchError as ChecksumMismatchError
+from ufo_core.download import DownloadError as DownloadError
+from ufo_core.download import OfflineError as OfflineError
 
 CATALOG_PATH = Path(__file__).parent / "catalog" / "datasets.json"
 METADATA_NAME = "ufo-dataset.json"
@@ -39,20 +51,12 @@ METADATA_VERSION = 1
 DATA_DIR_ENV = "UFO_DATA_DIR"
 MIRROR_ENV = "UFO_DATASET_MIRROR"
 DEFAULT_DATA_DIR = Path("~/.cache/ufo/datasets")
-URL_SCHEMES = ("http", "https", "file")
+#: What an offline error suggests besides downloading the listed files by hand.
+_OFFLINE_ALTERNATIVE = "copy an existing dataset folder there"
 
-_CHUNK = 1 << 16
-_SHA256 = r"^[0-9a-f]{64}$"
-_SHA1 = r"^[0-9a-f]{40}$"
-#: How many missing files an offline error spells out before summarising the rest.
-_MISSING_SHOWN = 5
-
-#: Called as progress(bytes_done, bytes_total) for the files this fetch downloads.
-ProgressCallback = Callable[[int, int], None]
-
-
-class DatasetError(UfoError):
-    """A dataset cannot be fetched or checked."""
+#: Dataset errors and the shared downloader's errors are one family, so catching DatasetError still catches
+#: a checksum mismatch, a failed download or an offline host.
+DatasetError = FetchError
 
 
 class UnknownDatasetError(DatasetError):
@@ -66,78 +70,21 @@ class UnknownDatasetError(DatasetError):
         super().__init__(f"unknown dataset '{name}'{hint}; known datasets: {', '.join(known)}")
 
 
-class ChecksumMismatchError(DatasetError):
-    """A downloaded file is not the pinned one (corrupted transfer, changed mirror or wrong catalog)."""
-
-    def __init__(
-        self,
-        file: str,
-        url: str,
-        *,
-        expected_sha256: str,
-        actual_sha256: str,
-        expected_bytes: int,
-        actual_bytes: int,
-    ):
-        self.file = file
-        self.url = url
-        self.expected_sha256 = expected_sha256
-        self.actual_sha256 = actual_sha256
-        self.expected_bytes = expected_bytes
-        self.actual_bytes = actual_bytes
-        super().__init__(
-            f"{file}: checksum mismatch for {url}: "
-            f"expected sha256 {expected_sha256} ({expected_bytes} bytes), "
-            f"got sha256 {actual_sha256} ({actual_bytes} bytes); the download was discarded"
-        )
-
-
-class DownloadError(DatasetError):
-    """The source answered but did not deliver a file (HTTP error, missing file on a file:// mirror)."""
-
-    def __init__(self, file: str, url: str, reason: str):
-        self.file = file
-        self.url = url
-        super().__init__(f"{file}: cannot download {url}: {reason}")
-
-
-class OfflineError(DatasetError):
-    """The host could not be reached at all; the message says how to get the missing files by hand."""
-
-    def __init__(
-        self, host: str, reason: str, directory: Path, missing: list[tuple[str, str]], base_url: str
-    ):
-        self.host = host
-        self.directory = directory
-        self.missing = [dest for dest, _ in missing]
-        shown = "\n".join(f"  {dest} from {url}" for dest, url in missing[:_MISSING_SHOWN])
-        more = len(missing) - _MISSING_SHOWN
-        rest = f"\n  and {more} more from {base_url}" if more > 0 else ""
-        super().__init__(
-            f"cannot reach {host} ({reason}); you appear to be offline. Download the files manually from the "
-            f"URLs below and place them in {directory}, or copy an existing dataset folder there. "
-            f"Still missing {len(missing)} file(s):\n{shown}{rest}"
-        )
-
-
 class DatasetFile(StrictModel):
     """One file of a dataset: where it is in the source, where it goes locally, and what it must hash to."""
 
     source: str = Field(min_length=1)
     dest: str
     bytes: int = Field(gt=0)
-    sha256: str = Field(pattern=_SHA256)
-    git_blob_sha1: str | None = Field(default=None, pattern=_SHA1)
+    sha256: str = Field(pattern=SHA256_PATTERN)
+    git_blob_sha1: str | None = Field(default=None, pattern=SHA1_PATTERN)
     format: str | None = None
     fps: float | None = Field(default=None, gt=0)
 
     @field_validator("dest")
     @classmethod
     def _relative_inside(cls, dest: str) -> str:
-        # A catalog or mirror must never be able to write outside the dataset folder.
-        parts = PurePosixPath(dest).parts
-        if not parts or dest.startswith("/") or "\\" in dest or any(p in (".", "..") for p in parts):
-            raise ValueError(f"'{dest}' must be a relative POSIX path inside the dataset folder")
+        check_relative_path(dest, "dataset folder")
         if dest == METADATA_NAME:
             raise ValueError(f"'{METADATA_NAME}' is reserved for the dataset metadata")
         return dest
@@ -152,7 +99,7 @@ class Dataset(StrictModel):
     license: str
     license_note: str
     repo: str
-    commit: str = Field(pattern=_SHA1)
+    commit: str = Field(pattern=SHA1_PATTERN)
     base_url: str
     format: str
     fps: float = Field(gt=0)
@@ -161,11 +108,7 @@ class Dataset(StrictModel):
     @field_validator("base_url")
     @classmethod
     def _url_prefix(cls, url: str) -> str:
-        if not _scheme_ok(url):
-            raise ValueError(f"URL scheme must be one of {', '.join(URL_SCHEMES)}")
-        if not url.endswith("/"):
-            raise ValueError("must end with '/' (file source paths are appended to it)")
-        return url
+        return check_base_url(url)
 
     @model_validator(mode="after")
     def _unique_dests(self) -> Dataset:
@@ -248,15 +191,6 @@ class VerifyReport:
         return not self.missing and not self.corrupt
 
 
-class _Unreachable(Exception):
-    """The host did not answer; `fetch_dataset` adds the list of missing files and raises OfflineError."""
-
-    def __init__(self, host: str, reason: str):
-        super().__init__(host, reason)
-        self.host = host
-        self.reason = reason
-
-
 def load_catalog(path: Path | None = None) -> Catalog:
     """The catalog shipped with ufo, or another one (a test's, a site's own) at `path`."""
     return Catalog.load(path or CATALOG_PATH)
@@ -295,28 +229,13 @@ def fetch_dataset(
     selected = _select(dataset, only)
     directory = dataset_dir(dataset.name, dest_root)
     mirror = base_url or os.environ.get(MIRROR_ENV) or None
-    if mirror is not None and not _scheme_ok(mirror):
+    if mirror is not None and not scheme_ok(mirror):
         raise DatasetError(f"mirror '{mirror}': URL scheme must be one of {', '.join(URL_SCHEMES)}")
 
-    todo = [f for f in selected if not _is_intact(directory / f.dest, f)]
-    todo_dests = {f.dest for f in todo}
-    total = sum(f.bytes for f in todo)
-    done = 0
-
-    def advance(n: int) -> None:
-        nonlocal done
-        done += n
-        if progress is not None:
-            progress(done, total)
-
-    if progress is not None:
-        progress(0, total)
-    for i, file in enumerate(todo):
-        try:
-            _download(_file_url(dataset, file, mirror), directory / file.dest, file, timeout, advance)
-        except _Unreachable as exc:
-            missing = [(f.dest, _file_url(dataset, f, mirror)) for f in todo[i:]]
-            raise OfflineError(exc.host, exc.reason, directory, missing, _url_base(dataset, mirror)) from None
+    remote = [RemoteFile(dest=f.dest, url=_file_url(dataset, f, mirror), bytes=f.bytes, sha256=f.sha256)
+              for f in selected]
+    outcome = fetch_files(remote, directory, base_url=_url_base(dataset, mirror), alternative=_OFFLINE_ALTERNATIVE,
+                          timeout=timeout, progress=progress)
 
     selected_dests = {f.dest for f in selected}
     present = [f for f in dataset.files if f.dest in selected_dests or _is_intact(directory / f.dest, f)]
@@ -324,9 +243,9 @@ def fetch_dataset(
     return FetchResult(
         dataset=dataset.name,
         directory=directory,
-        downloaded=[f.dest for f in todo],
-        skipped=[f.dest for f in selected if f.dest not in todo_dests],
-        bytes_downloaded=total,
+        downloaded=outcome.downloaded,
+        skipped=outcome.skipped,
+        bytes_downloaded=outcome.bytes_downloaded,
         metadata_path=metadata_path,
         complete=len(present) == len(dataset.files),
     )
@@ -365,10 +284,6 @@ def _select(dataset: Dataset, only: Iterable[str] | None) -> list[DatasetFile]:
     return [f for f in dataset.files if f.dest in wanted]
 
 
-def _scheme_ok(url: str) -> bool:
-    return urlparse(url).scheme in URL_SCHEMES
-
-
 def _url_base(dataset: Dataset, mirror: str | None) -> str:
     """The source repository's raw URL prefix, or the mirror's folder for this dataset."""
     if mirror is None:
@@ -378,85 +293,11 @@ def _url_base(dataset: Dataset, mirror: str | None) -> str:
 
 def _file_url(dataset: Dataset, file: DatasetFile, mirror: str | None) -> str:
     # The source keeps its own layout; a mirror is a copy of a dataset folder, so it uses local names.
-    return _url_base(dataset, mirror) + quote(file.source if mirror is None else file.dest)
-
-
-def _sha256_of(path: Path) -> str:
-    with path.open("rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
+    return join_url(_url_base(dataset, mirror), file.source if mirror is None else file.dest)
 
 
 def _is_intact(path: Path, file: DatasetFile) -> bool:
-    """True if the file has the pinned size and hash (size first: it is free and usually decides)."""
-    return path.is_file() and path.stat().st_size == file.bytes and _sha256_of(path) == file.sha256
-
-
-def _download(
-    url: str, target: Path, file: DatasetFile, timeout: float, advance: Callable[[int], None]
-) -> None:
-    """Stream `url` to a temp file beside `target`, verify it, and rename it into place."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    # A stale copy that failed verification must not stay under the real name if this download fails too.
-    target.unlink(missing_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".part")
-    tmp = Path(tmp_name)
-    try:
-        with os.fdopen(fd, "wb") as out:
-            actual_sha256, actual_bytes = _stream(url, out, timeout, advance, file.dest)
-            out.flush()
-            os.fsync(out.fileno())
-        if actual_bytes != file.bytes or actual_sha256 != file.sha256:
-            raise ChecksumMismatchError(
-                file.dest,
-                url,
-                expected_sha256=file.sha256,
-                actual_sha256=actual_sha256,
-                expected_bytes=file.bytes,
-                actual_bytes=actual_bytes,
-            )
-        tmp.replace(target)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _stream(
-    url: str, out: BinaryIO, timeout: float, advance: Callable[[int], None], dest: str
-) -> tuple[str, int]:
-    """Copy the response body to `out`; returns its (sha256, size). Network failures become `_Unreachable`."""
-    request = Request(url, headers={"User-Agent": "ufo-data-fetch"})
-    try:
-        response = urlopen(request, timeout=timeout)
-    except HTTPError as exc:
-        exc.close()
-        raise DownloadError(dest, url, f"HTTP {exc.code} {exc.reason}") from None
-    except URLError as exc:
-        raise _failure(url, exc.reason, dest) from None
-    except (OSError, HTTPException) as exc:
-        raise _failure(url, exc, dest) from None
-    digest = hashlib.sha256()
-    size = 0
-    with response:
-        while True:
-            try:
-                chunk = response.read(_CHUNK)
-            except (OSError, HTTPException) as exc:
-                raise _failure(url, exc, dest) from None
-            if not chunk:
-                break
-            out.write(chunk)
-            digest.update(chunk)
-            size += len(chunk)
-            advance(len(chunk))
-    return digest.hexdigest(), size
-
-
-def _failure(url: str, reason: object, dest: str) -> Exception:
-    """A file:// source that fails is a missing file; an http(s) one that fails means no network."""
-    text = getattr(reason, "strerror", None) or str(reason) or type(reason).__name__
-    parsed = urlparse(url)
-    if parsed.scheme == "file":
-        return DownloadError(dest, url, text)
-    return _Unreachable(parsed.netloc, text)
+    return is_intact(path, file.bytes, file.sha256)
 
 
 def _write_metadata(

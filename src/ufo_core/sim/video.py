@@ -6,17 +6,36 @@ trajectory of generalised positions from the environment or a motion clip can be
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ufo_core.robot.model import RobotModel
+if TYPE_CHECKING:  # importing the robot model imports mujoco, which must wait for choose_gl()
+    from ufo_core.robot.model import RobotModel
+
+
+def choose_gl() -> str:
+    """Set MUJOCO_GL for offscreen rendering unless the user did: EGL where an NVIDIA device exists, else
+    OSMesa. MuJoCo reads it when `mujoco` is first imported, so call this before anything imports mujoco
+    (the `ufo sim render` command does); it is not set globally because importing mujoco with an EGL platform
+    fails on machines without libEGL, even for work that never renders."""
+    if "MUJOCO_GL" not in os.environ:
+        if "mujoco" in sys.modules:
+            raise RuntimeError("mujoco was imported before MUJOCO_GL was chosen; set MUJOCO_GL=egl or osmesa "
+                               "in the environment, or call ufo_core.sim.video.choose_gl() first")
+        os.environ["MUJOCO_GL"] = "egl" if os.path.exists("/dev/nvidia0") else "osmesa"
+        if os.environ["MUJOCO_GL"] == "osmesa":
+            os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    return os.environ["MUJOCO_GL"]
 
 
 def render_qpos(robot: RobotModel, qpos: np.ndarray, out: Path, *, fps: float, width: int = 640,
                 height: int = 480, distance: float = 3.0, azimuth: float = 135.0, elevation: float = -18.0) -> Path:
-    """Render a (T, nq) trajectory with a camera following the root; returns the MP4 path. The OpenGL
-    platform is MUJOCO_GL, defaulted by `ufo_core` before MuJoCo loads (EGL with an NVIDIA device, else OSMesa)."""
+    """Render a (T, nq) trajectory with a camera following the root; returns the MP4 path. The OpenGL platform
+    is MUJOCO_GL (see `choose_gl`)."""
     import imageio.v2 as imageio
     import mujoco
 
