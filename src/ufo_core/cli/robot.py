@@ -76,6 +76,31 @@ def init(mjcf: Path = typer.Argument(..., exists=True, dir_okay=False), name: st
     console.print(f"wrote draft spec {out} ({spec.num_joints} joints); review it, then set review_status: reviewed")
 
 
+@app.command("fetch")
+@friendly
+def fetch(name: str = typer.Argument(..., help="A registered robot that ufo can download (see `ufo robot list`)."),
+          dest: Path = typer.Option(None, help="Root folder (default $UFO_ROBOT_DIR or ~/.cache/ufo/robots); "
+                                               "ufo finds the model there only if UFO_ROBOT_DIR names it too."),
+          mirror: str = typer.Option(None, help="Mirror URL replacing the source (http, https or file).")) -> None:
+    """Download a robot's MJCF and meshes at a pinned commit and check every file's SHA-256."""
+    from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ufo_core.errors import ConfigError
+    from ufo_core.registry import get_registry
+    from ufo_core.robot.fetch import fetch_robot
+
+    spec = get_registry().robot(name)
+    download = spec.mjcf.download
+    if download is None:
+        raise ConfigError(f"robot '{name}' has no download description. {spec.mjcf.hint}".strip(), field="mjcf")
+    with Progress(TextColumn("{task.description}"), BarColumn(), DownloadColumn(), TimeElapsedColumn(),
+                  console=console) as progress:
+        task = progress.add_task(f"fetching {name}", total=None)
+        mjcf = fetch_robot(name, download, dest, base_url=mirror,
+                           progress=lambda done, total: progress.update(task, completed=done, total=total))
+    console.print(f"{name}: {mjcf} ({download.repo} @ {download.commit[:8]}, {download.license})")
+
+
 @app.command("simplify")
 @friendly
 def simplify(name: str = typer.Argument(..., help="A registered robot."),

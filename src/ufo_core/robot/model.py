@@ -38,7 +38,7 @@ class RobotModel:
     @classmethod
     def load(cls, spec: RobotSpec, *, model: mujoco.MjModel | None = None) -> RobotModel:
         """Resolve and compile the spec's MJCF (or take a given model, e.g. a simplified one) and validate."""
-        path = spec.mjcf.resolve()
+        path = spec.mjcf.resolve(spec.name)
         robot = cls(spec=spec, model=model if model is not None else compile_mjcf(path), mjcf_path=path)
         robot.validate()
         return robot

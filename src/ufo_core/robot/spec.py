@@ -20,6 +20,7 @@ from pydantic import Field, model_validator
 from ufo_core.config import StrictModel
 from ufo_core.errors import ConfigError
 from ufo_core.formats import FORMAT_VERSIONS
+from ufo_core.robot.fetch import RobotDownload, cached_mjcf, robot_dir
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -27,25 +28,28 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class MjcfSource(StrictModel):
-    """Where the MJCF comes from. Tried in order: `env_var` (if set in the environment), `path`, then the
-    file `resource` inside the installed Python package `package`. `hint` tells the user how to get it."""
+    """Where the MJCF comes from. Tried in order: `env_var` (if set in the environment), `path`, the file
+    `resource` inside the installed Python package `package`, then the copy of `download` that
+    `ufo robot fetch NAME` put in the user cache. `hint` tells the user how to get it."""
 
     path: str | None = None
     env_var: str | None = None
     package: str | None = None
     resource: str | None = None
+    download: RobotDownload | None = None
     hint: str = ""
 
     @model_validator(mode="after")
     def _some_location(self) -> MjcfSource:
-        if not (self.path or self.env_var or (self.package and self.resource)):
-            raise ValueError("give at least one of path, env_var, or package + resource")
+        if not (self.path or self.env_var or (self.package and self.resource) or self.download):
+            raise ValueError("give at least one of path, env_var, package + resource, or download")
         if bool(self.package) != bool(self.resource):
             raise ValueError("package and resource go together")
         return self
 
-    def resolve(self) -> Path:
-        """Absolute path of the MJCF file; raises ConfigError listing every place that was tried."""
+    def resolve(self, robot: str | None = None) -> Path:
+        """Absolute path of the MJCF file; raises ConfigError listing every place that was tried. `robot` (the
+        spec's name) names the user-cache folder of a fetched model."""
         tried: list[str] = []
         candidates: list[Path] = []
         if self.env_var:
@@ -67,6 +71,15 @@ class MjcfSource(StrictModel):
         for candidate in candidates:
             if candidate.is_file():
                 return candidate.resolve()
+        if self.download is not None and robot is not None:
+            fetched = cached_mjcf(robot, self.download)
+            if fetched is not None:
+                return fetched.resolve()
+            tried.append(f"fetched copy in {robot_dir(robot)} (absent or incomplete)")
+            where = f"${self.env_var}" if self.env_var else "`mjcf.path` in the robot spec"
+            raise ConfigError(f"MJCF not found; tried {', '.join(tried)}. Either point {where} at your own MJCF, "
+                              f"or run `ufo robot fetch {robot}` to download the pinned one ({self.download.repo} @ "
+                              f"{self.download.commit[:8]}, {self.download.license}).", field="mjcf")
         hint = f" {self.hint}" if self.hint else ""
         raise ConfigError(f"MJCF not found; tried {', '.join(tried)}.{hint}", field="mjcf")
 

@@ -128,7 +128,7 @@ def k1_spec() -> RobotSpec:
     return RobotSpec(
         name="booster-k1",
         description=f"Booster K1 22-DoF ({REPO} robots/K1/K1_22dof.xml @ {COMMIT[:8]})",
-        mjcf=MjcfSource(env_var="UFO_K1_MJCF",
+        mjcf=MjcfSource(env_var="UFO_K1_MJCF", download=K1_DOWNLOAD,
                         hint="Run `ufo robot fetch booster-k1` to download the pinned model (BSD-3-Clause, "
                              "Booster Robotics, about 12 MB), or point UFO_K1_MJCF at your own K1_22dof.xml "
                              "(its meshes/ folder next to it)."),
