@@ -9,7 +9,7 @@ from rich.table import Table
 
 from ufo_core.cli.common import console, friendly, load_robot
 
-app = typer.Typer(help="Robots: list, show, inspect an MJCF, draft a spec, build the training model.",
+app = typer.Typer(help="Robots: list, show, inspect an MJCF, draft a spec, fetch a model, build the training model.",
                   no_args_is_help=True)
 
 
