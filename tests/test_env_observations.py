@@ -365,3 +365,15 @@ def test_reference_observations_match_env_after_reset_to_the_frame(robot, sim, s
     ang_err = (ref["privileged_state"][:, ANG0:] - obs["privileged_state"][:, ANG0:]).abs().max()
     assert lin_err < 0.015, lin_err  # measured 0.003 m/s on these frames (body speeds up to 0.47 m/s)
     assert ang_err < 0.01, ang_err  # measured 0.0007 rad/s
+
+
+def test_partial_reset_leaves_other_worlds_history_alone(robot, sim):
+    env = HumanoidEnv(robot, config(3), sim=sim)
+    env.reset()
+    for k in range(3):
+        env.step(torch.full((3, N_JOINTS), 0.1 * (k + 1)))
+    before = {key: buf.clone() for key, buf in env.history.items()}
+    env.reset(torch.tensor([1]))
+    for key, buf in env.history.items():
+        torch.testing.assert_close(buf[[0, 2]], before[key][[0, 2]], atol=0, rtol=0)  # untouched
+        assert torch.count_nonzero(buf[1, 1:]) == 0  # the reset world holds only its new state

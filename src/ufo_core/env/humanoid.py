@@ -116,10 +116,11 @@ class HumanoidEnv:
                 "privileged_state": ob.privileged_dim(len(self.robot.body_names))}
 
     def reset(self, ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Reset worlds `ids` (all by default) and return the observation of every world."""
-        ids = torch.arange(self.num_envs, device=self.device) if ids is None else ids
+        """Reset worlds `ids` (all by default) and return the observation of every world; only the reset
+        worlds' histories take in the new state."""
+        ids = torch.arange(self.num_envs, device=self.device) if ids is None else ids.to(self.device)
         self._reset(ids)
-        return self._observe(self.backend.state())
+        return self._observe(self.backend.state(), history_rows=ids)
 
     def observe(self) -> dict[str, torch.Tensor]:
         """The observation of the current state, leaving the history as it is (for inspection)."""
