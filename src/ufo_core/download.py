@@ -26,6 +26,9 @@ from urllib.error import HTTPError, URLError
 from urllib.parse import quote, urlparse
 from urllib.request import Request, urlopen
 
+from pydantic import Field, field_validator
+
+from ufo_core.config import StrictModel
 from ufo_core.errors import UfoError
 
 URL_SCHEMES = ("http", "https", "file")
@@ -281,3 +284,22 @@ def _failure(url: str, reason: object, dest: str) -> Exception:
     if parsed.scheme == "file":
         return DownloadError(dest, url, text)
     return _Unreachable(parsed.netloc, text)
+
+
+class PinnedSource(StrictModel):
+    """Provenance shared by everything ufo downloads: a repository at a pinned commit, served from `base_url`."""
+
+    repo: str = Field(min_length=1)
+    commit: str = Field(pattern=SHA1_PATTERN)
+    license: str = Field(min_length=1)
+    base_url: str
+
+    @field_validator("base_url")
+    @classmethod
+    def _url_prefix(cls, url: str) -> str:
+        return check_base_url(url)
+
+
+def repeated(values: Sequence[str]) -> list[str]:
+    """The values that occur more than once, sorted."""
+    return sorted({v for v in values if values.count(v) > 1})

@@ -30,13 +30,14 @@ from ufo_core.download import (
     SHA256_PATTERN,
     URL_SCHEMES,
     FetchError,
+    PinnedSource,
     ProgressCallback,
     RemoteFile,
-    check_base_url,
     check_relative_path,
     fetch_files,
     is_intact,
     join_url,
+    repeated,
     scheme_ok,
 )
 
@@ -90,30 +91,20 @@ class DatasetFile(StrictModel):
         return dest
 
 
-class Dataset(StrictModel):
+class Dataset(PinnedSource):
     """A catalog entry: provenance, license and the pinned files of one dataset."""
 
     name: str = Field(pattern=r"^[a-z0-9][a-z0-9._-]*$")
     robot: str
     description: str
-    license: str
     license_note: str
-    repo: str
-    commit: str = Field(pattern=SHA1_PATTERN)
-    base_url: str
     format: str
     fps: float = Field(gt=0)
     files: list[DatasetFile] = Field(min_length=1)
 
-    @field_validator("base_url")
-    @classmethod
-    def _url_prefix(cls, url: str) -> str:
-        return check_base_url(url)
-
     @model_validator(mode="after")
     def _unique_dests(self) -> Dataset:
-        dests = [f.dest for f in self.files]
-        duplicates = sorted({d for d in dests if dests.count(d) > 1})
+        duplicates = repeated([f.dest for f in self.files])
         if duplicates:
             raise ValueError(f"duplicate file dest(s): {', '.join(duplicates)}")
         return self

@@ -23,17 +23,17 @@ from pydantic import Field, field_validator, model_validator
 
 from ufo_core.config import StrictModel, atomic_write_text
 from ufo_core.download import (
-    SHA1_PATTERN,
     SHA256_PATTERN,
     URL_SCHEMES,
     FetchError,
+    PinnedSource,
     ProgressCallback,
     RemoteFile,
-    check_base_url,
     check_relative_path,
     fetch_files,
     is_intact,
     join_url,
+    repeated,
     scheme_ok,
 )
 
@@ -60,25 +60,16 @@ class RobotFile(StrictModel):
         return path
 
 
-class RobotDownload(StrictModel):
+class RobotDownload(PinnedSource):
     """Where a robot's model files come from (repository, commit, license, raw base URL) and what they are."""
 
-    repo: str = Field(min_length=1)
-    commit: str = Field(pattern=SHA1_PATTERN)
-    license: str = Field(min_length=1)
-    base_url: str
     mjcf: str
     files: list[RobotFile] = Field(min_length=1)
-
-    @field_validator("base_url")
-    @classmethod
-    def _url_prefix(cls, url: str) -> str:
-        return check_base_url(url)
 
     @model_validator(mode="after")
     def _consistent_files(self) -> RobotDownload:
         paths = [f.path for f in self.files]
-        duplicates = sorted({p for p in paths if paths.count(p) > 1})
+        duplicates = repeated(paths)
         if duplicates:
             raise ValueError(f"duplicate file path(s): {', '.join(duplicates)}")
         if self.mjcf not in paths:
