@@ -6,10 +6,6 @@ import hashlib
 import json
 import re
 import socket
-import threading
-from collections.abc import Iterator
-from functools import partial
-from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
@@ -49,11 +45,6 @@ def _no_user_overrides(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("UFO_DATA_DIR", raising=False)
 
 
-class _QuietHandler(SimpleHTTPRequestHandler):
-    def log_message(self, format: str, *args: object) -> None:
-        pass
-
-
 @pytest.fixture
 def server_root(tmp_path: Path) -> Path:
     """Directory the HTTP server serves; the test dataset's source files live under `repo/`."""
@@ -66,16 +57,8 @@ def server_root(tmp_path: Path) -> Path:
 
 
 @pytest.fixture
-def server_url(server_root: Path) -> Iterator[str]:
-    server = ThreadingHTTPServer(("127.0.0.1", 0), partial(_QuietHandler, directory=str(server_root)))
-    thread = threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True)
-    thread.start()
-    try:
-        yield f"http://127.0.0.1:{server.server_port}"
-    finally:
-        server.shutdown()
-        server.server_close()
-        thread.join()
+def server_url(server_root: Path, http_serve) -> str:
+    return http_serve(server_root)
 
 
 def _catalog(base_url: str) -> Catalog:

@@ -5,10 +5,6 @@ from __future__ import annotations
 import hashlib
 import json
 import socket
-import threading
-from collections.abc import Iterator
-from functools import partial
-from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import mujoco
@@ -70,11 +66,6 @@ def _files_in(directory: Path) -> list[str]:
     return sorted(str(p.relative_to(directory)) for p in directory.rglob("*") if p.is_file())
 
 
-class _QuietHandler(SimpleHTTPRequestHandler):
-    def log_message(self, format: str, *args: object) -> None:
-        pass
-
-
 @pytest.fixture
 def served(tmp_path: Path) -> Path:
     """Folder the HTTP server serves: the tiny robot under `robots/tiny/`."""
@@ -84,16 +75,8 @@ def served(tmp_path: Path) -> Path:
 
 
 @pytest.fixture
-def server_url(served: Path) -> Iterator[str]:
-    server = ThreadingHTTPServer(("127.0.0.1", 0), partial(_QuietHandler, directory=str(served)))
-    thread = threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True)
-    thread.start()
-    try:
-        yield f"http://127.0.0.1:{server.server_port}"
-    finally:
-        server.shutdown()
-        server.server_close()
-        thread.join()
+def server_url(served: Path, http_serve) -> str:
+    return http_serve(served)
 
 
 @needs_k1
