@@ -13,6 +13,7 @@ class ConfigError(UfoError):
     """A config or spec field is wrong. `field` is the dotted path of the offending field."""
 
     def __init__(self, message: str, *, field: str | None = None, source: str | Path | None = None):
+        self.message = message
         self.field = field
         self.source = str(source) if source is not None else None
         where = " ".join(p for p in (f"in {self.source}" if self.source else "",

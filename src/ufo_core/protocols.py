@@ -7,6 +7,7 @@ is concrete data (`ufo_core.robot.spec`); the other three are behaviour, so they
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Protocol, runtime_checkable
 
@@ -18,6 +19,8 @@ if TYPE_CHECKING:
     from ufo_core.config import StrictModel
     from ufo_core.motion.clip import RawMotion
     from ufo_core.robot.spec import RobotSpec
+    from ufo_core.train.expert import ExpertMotions
+    from ufo_core.train.replay import ReplayBuffer
 
 
 @runtime_checkable
@@ -53,18 +56,49 @@ class Sampler(Protocol):
 
     def probabilities(self) -> np.ndarray: ...
 
+    def state_dict(self) -> dict[str, Any]:
+        """Priorities and random state, so a resumed run draws what an uninterrupted one would."""
+        ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+@dataclass(frozen=True)
+class AgentContext:
+    """What the trainer tells an agent about the problem when it builds one."""
+
+    obs_dims: dict[str, int]  # observation key -> width, e.g. {"state": 64, "privileged_state": 463, ...}
+    action_dim: int
+    aux_names: tuple[str, ...]  # auxiliary per-step terms the environment reports (replay keys "aux/<name>")
+    device: torch.device
+    seed: int
+    expert: ExpertMotions | None  # expert windows, when a motion library is loaded
+
 
 @runtime_checkable
 class Agent(Protocol):
-    """A latent-conditioned learner: acts from observations and a latent z, learns from replay and expert
-    batches, and infers z for a task. Its `Config` is a strict pydantic model with named presets."""
+    """A latent-conditioned learner: picks rollout latents, acts from observations and a latent z, learns
+    from the replay buffer (and expert windows), and infers z for a task. Its `Config` is a strict pydantic
+    model; `presets()` names partial run configs (sections "agent", "train", "env") such as tiny, 24gb, paper.
+
+    `update` returns 0-dim tensors, not floats, so that the trainer syncs with the device only when it logs.
+    `state_dict` holds everything a resumed run needs (networks, optimizers, random streams, latent state)."""
 
     name: ClassVar[str]
     Config: ClassVar[type[StrictModel]]
 
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, Any]]: ...
+
+    def __init__(self, cfg: StrictModel, ctx: AgentContext) -> None: ...
+
+    def rollout_latents(self, obs: Mapping[str, torch.Tensor], episode_step: torch.Tensor) -> torch.Tensor:
+        """The latent each world acts with at this step (the agent keeps its own schedule)."""
+        ...
+
     def act(self, obs: Mapping[str, torch.Tensor], z: torch.Tensor, *, deterministic: bool = True) -> torch.Tensor: ...
 
-    def update(self, batch: Mapping[str, Any], expert: Mapping[str, Any]) -> dict[str, float]: ...
+    def update(self, replay: ReplayBuffer) -> dict[str, torch.Tensor]: ...
 
     def infer_z(self, task: str, data: Any) -> torch.Tensor: ...
 

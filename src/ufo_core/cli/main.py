@@ -9,6 +9,7 @@ from ufo_core.cli import data, robot, sim
 from ufo_core.cli.common import err_console
 from ufo_core.cli.plugins import plugins
 from ufo_core.cli.quickstart import quickstart
+from ufo_core.cli.train import train
 from ufo_core.versions import simulator_line
 
 app = typer.Typer(
@@ -20,6 +21,7 @@ app.add_typer(data.app, name="data")
 app.add_typer(sim.app, name="sim")
 app.command("plugins")(plugins)
 app.command("quickstart")(quickstart)
+app.command("train")(train)
 
 
 def _version(value: bool) -> None:

@@ -38,6 +38,10 @@ def soft_limits(limits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return centre - SOFT_LIMIT * half, centre + SOFT_LIMIT * half
 
 
+AUX_NAMES = ("torques", "action_rate", "limits_dof_pos", "limits_dof_vel", "limits_torque", "undesired_contact",
+             "ankle_roll", "feet_ori", "slippage", "feet_heading_alignment")
+
+
 def auxiliary_terms(idx: AuxIndices, *, dof_pos: torch.Tensor, dof_vel: torch.Tensor, torque: torch.Tensor,
                     action: torch.Tensor, last_action: torch.Tensor, body_quat: torch.Tensor,
                     body_lin_vel: torch.Tensor, contact_force: torch.Tensor) -> dict[str, torch.Tensor]:

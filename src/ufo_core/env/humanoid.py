@@ -16,7 +16,7 @@ import torch
 
 from ufo_core.env import observations as ob
 from ufo_core.env import quat
-from ufo_core.env.aux_terms import AuxIndices, auxiliary_terms, soft_limits
+from ufo_core.env.aux_terms import AUX_NAMES, AuxIndices, auxiliary_terms, soft_limits
 from ufo_core.env.config import EnvConfig
 from ufo_core.env.motion_states import MotionStates
 from ufo_core.motion.library import MotionLibrary
@@ -115,6 +115,11 @@ class HumanoidEnv:
         return {"state": 2 * n + 6, "last_action": n, "history_actor": h * (3 * n + 6),
                 "privileged_state": ob.privileged_dim(len(self.robot.body_names))}
 
+    @property
+    def aux_names(self) -> tuple[str, ...]:
+        """Names of the auxiliary per-step terms in `StepResult.aux` (penalties are positive magnitudes)."""
+        return AUX_NAMES
+
     def reset(self, ids: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Reset worlds `ids` (all by default) and return the observation of every world; only the reset
         worlds' histories take in the new state."""
@@ -157,6 +162,30 @@ class HumanoidEnv:
                 obs[k][done] = fresh[k][done]
         return StepResult(obs=obs, aux=aux, terminated=terminated, truncated=truncated, final_observation=final,
                           contact_force=state.contact_force)
+
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to step on exactly as before: every world's simulator state and
+        domain-randomisation draws, the episode buffers, the random streams and the clip sampler."""
+        return {"sim": self.backend.snapshot(), "last_action": self.last_action.clone(),
+                "pose_offset": self.pose_offset.clone(), "episode_step": self.episode_step.clone(),
+                "push_timer": self.push_timer.clone(), "steps_taken": self.steps_taken,
+                "history": {k: v.clone() for k, v in self.history.items()},
+                "generator": self.generator.get_state(),
+                "sampler": self.sampler.state_dict() if self.sampler else None}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["last_action"].shape != self.last_action.shape:
+            raise ValueError(f"environment state is for {tuple(state['last_action'].shape)} (worlds, joints), this "
+                             f"environment has {tuple(self.last_action.shape)}: resume with the run's --num-envs")
+        self.backend.restore(state["sim"])
+        for name in ("last_action", "pose_offset", "episode_step", "push_timer"):
+            getattr(self, name).copy_(state[name])
+        for k, v in state["history"].items():
+            self.history[k].copy_(v)
+        self.steps_taken = int(state["steps_taken"])
+        self.generator.set_state(state["generator"].cpu() if self.device.type == "cpu" else state["generator"])
+        if self.sampler and state["sampler"] is not None:
+            self.sampler.load_state_dict(state["sampler"])
 
     # ------------------------------------------------------------------ internals
     def _reset(self, ids: torch.Tensor) -> None:

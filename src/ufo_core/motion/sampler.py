@@ -50,6 +50,16 @@ class FixedRatioSampler:
             raise ValueError("priorities must be finite and > 0")
         self.priorities[np.asarray(clip_ids, dtype=int)] = priorities
 
+    def state_dict(self) -> dict:
+        return {"priorities": self.priorities.copy(), "rng": self._rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["priorities"].shape != self.priorities.shape:
+            raise ValueError(f"sampler state has {state['priorities'].size} clip priorities, this library has "
+                             f"{self.priorities.size} clips: resume with the run's own data")
+        self.priorities = np.asarray(state["priorities"], dtype=float).copy()
+        self._rng.bit_generator.state = state["rng"]
+
     def probabilities(self) -> np.ndarray:
         """Probability of each clip per draw: w_d · π_c / Σ_{c' in d} π_c'."""
         out = np.zeros(self.clip_dataset.size)

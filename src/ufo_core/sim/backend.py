@@ -17,6 +17,9 @@ from ufo_core.sim.model_builder import SimModel
 
 #: Model fields a backend can set per world (domain randomisation), with their per-world shapes.
 RANDOMIZABLE_FIELDS = ("body_mass", "body_ipos", "geom_friction")
+#: The data fields that, with the model fields above, make a world's next step exactly reproducible: the solver
+#: warm start matters as much as positions and velocities.
+SNAPSHOT_FIELDS = ("qpos", "qvel", "qacc_warmstart", "ctrl", "time")
 
 
 class SimulationFailed(UfoError):
@@ -65,6 +68,12 @@ class SimBackend(Protocol):
     def model_field(self, name: str) -> torch.Tensor:
         """Current per-world values (N, ...) of a model field in RANDOMIZABLE_FIELDS, at the backend's native
         precision (float64 on the CPU), so that unchanged entries survive a write-back exactly."""
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        """Copies of SNAPSHOT_FIELDS and RANDOMIZABLE_FIELDS of every world at native precision (checkpoints)."""
+
+    def restore(self, snapshot: dict[str, torch.Tensor]) -> None:
+        """Put back a `snapshot()` of a backend with the same model and world count."""
 
 
 def body_velocities(cvel: torch.Tensor, body_pos: torch.Tensor, subtree_com: torch.Tensor,

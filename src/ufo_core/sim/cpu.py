@@ -9,7 +9,13 @@ import numpy as np
 import torch
 from mujoco import batch as mjbatch
 
-from ufo_core.sim.backend import RANDOMIZABLE_FIELDS, SimState, SimulationFailed, body_velocities
+from ufo_core.sim.backend import (
+    RANDOMIZABLE_FIELDS,
+    SNAPSHOT_FIELDS,
+    SimState,
+    SimulationFailed,
+    body_velocities,
+)
 from ufo_core.sim.model_builder import CONTACT_SENSOR_SIGN, SimModel
 
 
@@ -75,6 +81,17 @@ class MujocoCpuBackend:
     def model_field(self, name: str) -> torch.Tensor:
         """float64, so that writing back values a randomisation left alone changes nothing."""
         return torch.from_numpy(np.array(self._field(name)))
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        data = {f: torch.from_numpy(np.array(self._batch.bind(f))) for f in SNAPSHOT_FIELDS}
+        return data | {f: self.model_field(f) for f in RANDOMIZABLE_FIELDS}
+
+    def restore(self, snapshot: dict[str, torch.Tensor]) -> None:
+        for f in RANDOMIZABLE_FIELDS:
+            self.set_model_field(f, snapshot[f])
+        for f in SNAPSHOT_FIELDS:
+            self._batch.bind(f)[:] = snapshot[f].numpy()
+        self._run(self._batch.forward, None, stage=mujoco.mjtStage.mjSTAGE_VEL.value)
 
     def _field(self, name: str) -> np.ndarray:
         if name not in RANDOMIZABLE_FIELDS:

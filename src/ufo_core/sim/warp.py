@@ -25,7 +25,13 @@ import numpy as np
 import torch
 import warp as wp
 
-from ufo_core.sim.backend import RANDOMIZABLE_FIELDS, SimState, SimulationFailed, body_velocities
+from ufo_core.sim.backend import (
+    RANDOMIZABLE_FIELDS,
+    SNAPSHOT_FIELDS,
+    SimState,
+    SimulationFailed,
+    body_velocities,
+)
 from ufo_core.sim.model_builder import CONTACT_SENSOR_SIGN, SimModel
 
 # warp 1.19 has no `config.quiet`; its banner is logged at INFO level when warp initialises (lazily).
@@ -152,6 +158,19 @@ class MujocoWarpBackend:
     def model_field(self, name: str) -> torch.Tensor:
         with self._on_stream():
             return self._field(name).clone()
+
+    def snapshot(self) -> dict[str, torch.Tensor]:
+        with self._on_stream():
+            data = {f: wp.to_torch(getattr(self._d, f)).clone() for f in SNAPSHOT_FIELDS}
+            return data | {f: self._field(f).clone() for f in RANDOMIZABLE_FIELDS}
+
+    def restore(self, snapshot: dict[str, torch.Tensor]) -> None:
+        for f in RANDOMIZABLE_FIELDS:
+            self.set_model_field(f, snapshot[f])
+        with self._on_stream():
+            for f in SNAPSHOT_FIELDS:
+                wp.to_torch(getattr(self._d, f)).copy_(snapshot[f].to(self.device))
+            self._run("velocity", self._velocity_stage)
 
     # ------------------------------------------------------------------ overflow
     def overflow_flags(self) -> torch.Tensor:

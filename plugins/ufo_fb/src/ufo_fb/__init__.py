@@ -1,5 +1,4 @@
-"""The FB agent plugin for ufo (forward-backward representations with conditional policy regularisation
-and an auxiliary critic). The agent itself is built in the FB issue; until then this distribution installs
-and is discovered, but registers no agent."""
+"""The FB agent plugin for ufo: forward-backward representations with conditional policy regularisation and
+an auxiliary critic (UFO-FB / BFM-Zero's FB-CPR). Public surface: `FBAgent`, `FBConfig`, `PRESETS`."""
 
 __version__ = "0.1.0"

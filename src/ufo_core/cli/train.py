@@ -1,0 +1,71 @@
+"""`ufo train`: resolve a run config, train, and leave a run folder (docs/training.md describes it)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+from ufo_core.cli.common import console, friendly
+
+
+@friendly
+def train(
+    algo: str = typer.Option("fb", "--algo", help="Registered agent (see `ufo plugins`)."),
+    robot: str = typer.Option("g1", "--robot", help="Registered robot."),
+    preset: str = typer.Option(None, "--preset", help="Agent preset: tiny | 24gb | paper (default: tiny on a CPU, "
+                                                      "paper with CUDA)."),
+    data: Path = typer.Option(None, "--data", help="Data manifest (default: the robot's embedded synthetic motions)."),
+    backend: str = typer.Option(None, "--backend", help="auto | mujoco | mujoco-warp"),
+    num_envs: int = typer.Option(None, "--num-envs", help="Parallel worlds."),
+    env_steps: int = typer.Option(None, "--env-steps", help="Transitions to collect in total (with --resume: "
+                                                           "the new total)."),
+    seed: int = typer.Option(None, "--seed"),
+    out: Path = typer.Option(None, "--out", help="Run folder (default: runs/<algo>-<robot>-<time>)."),
+    resume: Path = typer.Option(None, "--resume", help="Continue the run in this folder from its latest checkpoint."),
+    config: Path = typer.Option(None, "--config", help="Run config YAML/JSON (e.g. a run's config.yaml)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a config value: key.path=value (repeatable)."),
+) -> None:
+    """Train a latent-conditioned humanoid policy and write a run folder (config, metrics, TensorBoard,
+    checkpoints, learning curves)."""
+    import torch
+
+    from ufo_core.registry import get_registry
+    from ufo_core.train.config import RunConfig, resolve_run_config
+    from ufo_core.train.run_log import STEP
+    from ufo_core.train.trainer import Trainer
+
+    if resume is not None:
+        cfg = RunConfig.load(resume / "config.yaml")
+        updates = {} if env_steps is None else {"train": cfg.train.model_copy(update={"env_steps": env_steps})}
+        cfg = cfg.model_copy(update=updates)
+        run_dir = resume
+    else:
+        agent_cls = get_registry().agent(algo)
+        preset = preset or ("paper" if torch.cuda.is_available() else "tiny")
+        flags = {"env.backend": backend, "env.num_envs": num_envs, "train.env_steps": env_steps, "train.seed": seed}
+        cfg = resolve_run_config(algo=algo, robot=robot, preset=preset, presets=agent_cls.presets(),
+                                 agent_config=agent_cls.Config, data=str(data) if data else None,
+                                 config_file=config, sets=set_, flags=flags)
+        run_dir = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        cfg.dump(run_dir / "config.yaml")
+    agent_cls = get_registry().agent(cfg.algo)
+    console.print(f"[bold]{cfg.algo}[/] on [bold]{cfg.robot}[/], preset {cfg.preset}: {cfg.env.num_envs} worlds, "
+                  f"{cfg.train.env_steps:,} env steps → {run_dir}")
+    trainer = Trainer(cfg, run_dir, agent_cls)
+    if resume is not None:
+        exact = trainer.restore(run_dir)
+        console.print(f"resumed at env step {trainer.progress.env_steps:,}" + (
+            "" if exact else " [yellow]without the replay buffer (train.checkpoint_buffer was off): the resumed "
+                             "run refills replay and is not identical to an uninterrupted one[/]"))
+
+    def show(row: dict[str, float]) -> None:
+        losses = "  ".join(f"{k.split('/', 1)[1]} {v:.3g}" for k, v in row.items()
+                           if k in ("train/fb_loss", "train/actor_loss", "train/disc_loss", "train/critic_loss"))
+        console.print(f"{int(row[STEP]):>10,} steps  {row['time/env_steps_per_s']:8.0f} steps/s  "
+                      f"{int(row['updates']):>7,} updates  {losses}", highlight=False)
+
+    trainer.run(on_row=show)
+    console.print(f"done: {run_dir}/metrics.csv, {run_dir}/learning_curves.png, checkpoints in {run_dir}/checkpoints")

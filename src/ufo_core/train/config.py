@@ -1,0 +1,125 @@
+"""The run configuration: what `ufo train` resolves from the preset, `--config FILE`, flags and `--set`
+overrides, and writes into the run folder so that a run can be re-created or varied exactly.
+
+Resolution order (later wins): core defaults → the agent's preset → `--config FILE` → `--set key=value`
+→ explicit flags (`--num-envs`, `--env-steps`, `--seed`, `--backend`).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import Field, model_validator
+
+from ufo_core.config import StrictModel
+from ufo_core.env.config import EnvConfig
+from ufo_core.errors import ConfigError
+
+
+class TrainConfig(StrictModel):
+    """The algorithm-agnostic schedule. Defaults are the reference's single-GPU numbers (dossier 1.3-1.4)."""
+
+    env_steps: int = Field(192_000_000, ge=1)  # transitions collected in total
+    seed_steps: int = Field(10_240, ge=0)  # transitions of uniform random actions before the first update
+    update_every: int = Field(1024, ge=1)  # transitions between update rounds
+    num_updates: int = Field(16, ge=0)  # gradient steps per round
+    buffer_size: int = Field(5_120_000, ge=2)  # replay capacity in transitions
+    buffer_dtype: Literal["float32", "bfloat16"] = "float32"  # storage precision of stored observations
+    log_every: int = Field(320_000, ge=1)  # transitions between metric rows (reference: 384k, not a divisor)
+    checkpoint_every: int = Field(3_200_000, ge=1)  # transitions between checkpoints (a multiple of log_every)
+    checkpoint_buffer: bool = True  # save the replay buffer (exact resume) or not (smaller, approximate resume)
+    keep_checkpoints: int = Field(2, ge=1)
+    seed: int = 4728
+    device: str = "auto"  # "auto": cuda when available, else cpu
+    tensorboard: bool = True
+    wandb: bool = False
+    wandb_project: str = "ufo"
+
+    @model_validator(mode="after")
+    def _cadence(self) -> TrainConfig:
+        if self.checkpoint_every % self.log_every:
+            raise ValueError(f"checkpoint_every ({self.checkpoint_every}) must be a multiple of log_every "
+                             f"({self.log_every}) so that a resumed run logs the same rows")
+        return self
+
+
+class RunConfig(StrictModel):
+    algo: str
+    robot: str
+    preset: str
+    data: str | None = None  # manifest path; None: the robot's embedded synthetic motions
+    env: EnvConfig = EnvConfig()
+    train: TrainConfig = TrainConfig()
+    agent: dict[str, Any] = {}  # validated by the agent's own Config
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in override.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """`section.key=value` → {"section": {"key": value}}; the value is read as JSON, else YAML, else a string
+    (so `1e-4` is a float, `[1, 2]` a list, `true` a bool)."""
+    if "=" not in text:
+        raise ConfigError(f"--set expects key.path=value, got '{text}'", field=text)
+    key, raw = text.split("=", 1)
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+    return _nested(key.strip(), value)
+
+
+def load_config_file(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read config: {exc}", source=path) from None
+    if not isinstance(data, dict):
+        raise ConfigError("a run config must be a mapping", source=path)
+    return data
+
+
+def resolve_run_config(*, algo: str, robot: str, preset: str, presets: dict[str, dict[str, Any]],
+                       agent_config: type[StrictModel], data: str | None = None, config_file: Path | None = None,
+                       sets: list[str] = (), flags: dict[str, Any] | None = None) -> RunConfig:
+    """Defaults → preset → config file → `--set` overrides → flags; the agent section is validated by the
+    agent's own config so an error names e.g. `agent.lr_f`."""
+    if preset not in presets:
+        raise ConfigError(f"unknown preset '{preset}' for algorithm '{algo}'; choose from {sorted(presets)}",
+                          field="preset")
+    data_dict: dict[str, Any] = {"algo": algo, "robot": robot, "preset": preset, "data": data}
+    data_dict = deep_merge(data_dict, presets[preset])
+    if config_file is not None:
+        data_dict = deep_merge(data_dict, load_config_file(config_file))
+    for text in sets:
+        data_dict = deep_merge(data_dict, parse_override(text))
+    for key, value in (flags or {}).items():
+        if value is not None:
+            data_dict = deep_merge(data_dict, _nested(key, value))
+    cfg = RunConfig.from_data(data_dict, source=config_file or "run config")
+    try:
+        agent = agent_config.from_data(cfg.agent)
+    except ConfigError as exc:
+        raise ConfigError(exc.message, field=f"agent.{exc.field}" if exc.field else "agent",
+                          source=config_file or "run config") from None
+    return cfg.model_copy(update={"agent": agent.model_dump(mode="json")})
+
+
+def _nested(key: str, value: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    node = out
+    parts = key.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+    node[parts[-1]] = value
+    return out

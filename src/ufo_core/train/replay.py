@@ -1,0 +1,89 @@
+"""Trajectory replay on the training device.
+
+Transitions are stored as they come, one row per vector step (time slot × world), so each world's history is
+a contiguous trajectory: the next observation of slot t is the observation of slot t + 1, and windows of
+consecutive steps can be read for algorithms that want them. Only observations are stored once, which
+halves the memory of an (obs, next obs) layout.
+
+Sampling is uniform over *transitions* (the reference chose a trajectory segment first, which over-samples
+short segments). A transition whose episode ended at that step has no stored successor (the next row is the
+reset state), so it is excluded; so is the newest row, whose successor is not stored yet.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+
+Tree = dict[str, torch.Tensor]
+#: rejection rounds for drawing a transition whose episode did not end there; each round re-draws only the
+#: rejected rows (no host sync). Episode ends are ~1/500 of rows, so 8 rounds leave ~1e-21 chance per row.
+_REDRAW_ROUNDS = 8
+
+
+class ReplayBuffer:
+    def __init__(self, capacity: int, num_envs: int, device: torch.device, *, dtype: torch.dtype = torch.float32):
+        if capacity < 2 * num_envs:
+            raise ValueError(f"replay capacity {capacity} must hold at least two vector steps of {num_envs} worlds")
+        self.slots = capacity // num_envs
+        self.num_envs = num_envs
+        self.device = device
+        self.dtype = dtype
+        self.fields: Tree = {}
+        self.done = torch.zeros(self.slots, num_envs, dtype=torch.bool, device=device)
+        self.cursor = 0  # next slot to write
+        self.filled = 0  # slots written (≤ slots)
+
+    @property
+    def capacity(self) -> int:
+        return self.slots * self.num_envs
+
+    def __len__(self) -> int:
+        return self.filled * self.num_envs
+
+    def add(self, step: Mapping[str, torch.Tensor], done: torch.Tensor) -> None:
+        """One vector step: `step` maps flat names (e.g. "obs/state", "action", "z") to (num_envs, ...)
+        tensors; `done` marks worlds whose episode ended with this transition."""
+        if not self.fields:
+            for k, v in step.items():
+                dtype = self.dtype if v.is_floating_point() else v.dtype
+                self.fields[k] = torch.zeros(self.slots, *v.shape, dtype=dtype, device=self.device)
+        for k, buf in self.fields.items():
+            buf[self.cursor] = step[k]
+        self.done[self.cursor] = done
+        self.cursor = (self.cursor + 1) % self.slots
+        self.filled = min(self.filled + 1, self.slots)
+
+    def sample(self, n: int, *, generator: torch.Generator, next_keys: tuple[str, ...] = ()) -> Tree:
+        """n transitions uniformly; also "next/<k>" (the following step's value) for each k in `next_keys`."""
+        if self.filled < 2:
+            raise ValueError("the replay buffer needs at least two vector steps before sampling")
+        t, e = self._draw(n, generator)
+        for _ in range(_REDRAW_ROUNDS):
+            bad = self.done[t, e]
+            t2, e2 = self._draw(n, generator)
+            t, e = torch.where(bad, t2, t), torch.where(bad, e2, e)
+        out = {k: buf[t, e].float() if buf.is_floating_point() else buf[t, e] for k, buf in self.fields.items()}
+        nxt = (t + 1) % self.slots
+        for k in next_keys:
+            out[f"next/{k}"] = self.fields[k][nxt, e].float()
+        return out
+
+    def _draw(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Uniform (slot, world) pairs over every stored row but the newest."""
+        age = torch.randint(1, self.filled, (n,), generator=generator, device=self.device)  # 1: newest's parent
+        t = (self.cursor - 1 - age) % self.slots
+        e = torch.randint(self.num_envs, (n,), generator=generator, device=self.device)
+        return t, e
+
+    def state_dict(self) -> dict:
+        return {"fields": dict(self.fields), "done": self.done, "cursor": self.cursor, "filled": self.filled}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state["done"].shape != self.done.shape:
+            raise ValueError(f"replay state has shape {tuple(state['done'].shape)} (slots, worlds), this buffer "
+                             f"{tuple(self.done.shape)}: resume with the run's buffer size and --num-envs")
+        self.fields = {k: v.to(self.device) for k, v in state["fields"].items()}
+        self.done.copy_(state["done"])
+        self.cursor, self.filled = int(state["cursor"]), int(state["filled"])

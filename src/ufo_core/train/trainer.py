@@ -1,0 +1,239 @@
+"""The off-policy trainer: collect with the vector environment, store in replay, update the agent, log and
+checkpoint. It knows the Agent protocol and nothing about any algorithm.
+
+One iteration steps every world once with the agent's rollout latents (uniform random actions during the
+seed phase), stores the transitions, and runs `num_updates` gradient steps for every `update_every`
+transitions collected (so the update-to-data ratio is independent of the number of worlds). Metrics are
+kept as device tensors and synced once per log row. A checkpoint holds everything the next iteration
+depends on, so a resumed seeded CPU run continues exactly like an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from ufo_core.env.config import EnvConfig
+from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.errors import UfoError
+from ufo_core.protocols import Agent, AgentContext
+from ufo_core.train.checkpoint import load_part, resolve_checkpoint, save_checkpoint
+from ufo_core.train.config import RunConfig
+from ufo_core.train.expert import ExpertMotions
+from ufo_core.train.replay import ReplayBuffer
+from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves
+
+
+class NonFiniteError(UfoError):
+    """A metric or parameter became NaN/inf; the run stops before the bad state reaches a checkpoint."""
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def build_env(cfg: RunConfig, *, seed: int) -> HumanoidEnv:
+    from ufo_core.motion.cache import MotionCache
+    from ufo_core.motion.library import MotionLibrary
+    from ufo_core.motion.manifest import Manifest
+    from ufo_core.registry import get_registry
+    from ufo_core.robot.model import RobotModel
+
+    robot = RobotModel.load(get_registry().robot(cfg.robot))
+    if cfg.data is None:
+        library = MotionLibrary.synthetic(robot, cfg.env.control_hz)
+    else:
+        spec, base = Manifest.read(Path(cfg.data))
+        library = MotionLibrary.from_manifest(spec, base, robot, cache=MotionCache())
+    env_cfg = EnvConfig.from_data({**cfg.env.model_dump(), "seed": seed})
+    return HumanoidEnv(robot, env_cfg, library)
+
+
+@dataclass
+class Progress:
+    env_steps: int = 0
+    updates: int = 0
+
+
+class Trainer:
+    def __init__(self, cfg: RunConfig, run_dir: Path, agent_cls: type[Agent], *, env: HumanoidEnv | None = None):
+        self.cfg = cfg
+        self.run_dir = run_dir
+        t = cfg.train
+        self.device = resolve_device(t.device)
+        torch.manual_seed(t.seed)
+        self.env = env or build_env(cfg, seed=t.seed)
+        self.expert = ExpertMotions(self.env, seed=t.seed + 1) if self.env.motions is not None else None
+        self.aux_names = tuple(self.env.aux_names)
+        self.ctx = AgentContext(obs_dims=self.env.observation_dims, action_dim=self.env.spec.num_joints,
+                                aux_names=self.aux_names, device=self.device, seed=t.seed, expert=self.expert)
+        self.agent = agent_cls(agent_cls.Config.from_data(cfg.agent, source="agent"), self.ctx)
+        dtype = torch.bfloat16 if t.buffer_dtype == "bfloat16" else torch.float32
+        self.replay = ReplayBuffer(t.buffer_size, self.env.num_envs, self.device, dtype=dtype)
+        self.generator = torch.Generator(device=self.device).manual_seed(t.seed + 2)
+        self.progress = Progress()
+        self.obs: dict[str, torch.Tensor] | None = None
+        self._sums: dict[str, torch.Tensor] = {}
+        self._counts: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {"env_steps": self.progress.env_steps, "updates": self.progress.updates,
+                "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
+                "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+                "env": self.env.state_dict(), "expert": self.expert.state_dict() if self.expert else None,
+                "obs": self.obs}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.progress = Progress(int(state["env_steps"]), int(state["updates"]))
+        self.generator.set_state(state["generator"].cpu())
+        torch.set_rng_state(state["torch_rng"].cpu())
+        if state["cuda_rng"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda_rng"]])
+        self.env.load_state_dict(state["env"])
+        if self.expert and state["expert"] is not None:
+            self.expert.load_state_dict(state["expert"])
+        self.obs = {k: v.to(self.device) for k, v in state["obs"].items()}
+
+    def save(self) -> Path:
+        t = self.cfg.train
+        parts = {"agent": self.agent.state_dict(), "trainer": self.state_dict()}
+        if t.checkpoint_buffer:
+            parts["replay"] = self.replay.state_dict()
+        return save_checkpoint(self.run_dir, self.progress.env_steps, parts, config_yaml(self.cfg),
+                               keep=t.keep_checkpoints)
+
+    def restore(self, checkpoint: Path) -> bool:
+        """Load a checkpoint; returns whether the replay buffer came with it (else the resume is approximate)."""
+        checkpoint = resolve_checkpoint(checkpoint)
+        # Agent and trainer state load on the CPU and are copied in: optimizers keep their step counters there.
+        self.agent.load_state_dict(load_part(checkpoint, "agent", "cpu"))
+        self.load_state_dict(load_part(checkpoint, "trainer", "cpu"))
+        replay = load_part(checkpoint, "replay", self.device)
+        if replay is not None:
+            self.replay.load_state_dict(replay)
+        return replay is not None
+
+    # ------------------------------------------------------------------ loop
+    def run(self, *, on_row=None) -> list[dict[str, float]]:
+        """Train until `train.env_steps`; returns the metric rows written by this call."""
+        t, env, dev = self.cfg.train, self.env, self.device
+        log = RunLog(self.run_dir, tensorboard=t.tensorboard, wandb_project=t.wandb_project if t.wandb else None,
+                     resume_step=self.progress.env_steps if self.obs is not None else None,
+                     config=self.cfg.model_dump(mode="json"))
+        if self.obs is None:
+            self.obs = {k: v.to(dev) for k, v in env.reset().items()}
+        written: list[dict[str, float]] = []
+        clock, last_steps, last_updates = time.perf_counter(), self.progress.env_steps, self.progress.updates
+        try:
+            while self.progress.env_steps < t.env_steps:
+                before = self.progress.env_steps
+                self._collect()
+                after = self.progress.env_steps
+                self._update(before, after)
+                if _crossed(before, after, t.log_every) or after >= t.env_steps:
+                    now = time.perf_counter()
+                    row = self._row(now - clock, after - last_steps, self.progress.updates - last_updates)
+                    clock, last_steps, last_updates = now, after, self.progress.updates
+                    log.write(row)
+                    written.append(row)
+                    if on_row:
+                        on_row(row)
+                    if _crossed(before, after, t.checkpoint_every) or after >= t.env_steps:
+                        self.save()
+                        plot_learning_curves(log.path, self.run_dir / "learning_curves.png")
+        finally:
+            log.close()
+        return written
+
+    def _collect(self) -> None:
+        env, dev, t = self.env, self.device, self.cfg.train
+        obs = self.obs
+        z = self.agent.rollout_latents(obs, env.episode_step.to(dev))
+        if self.progress.env_steps < t.seed_steps:
+            action = 2 * torch.rand(env.num_envs, env.spec.num_joints, generator=self.generator, device=dev) - 1
+        else:
+            with torch.no_grad():
+                action = self.agent.act(obs, z, deterministic=False)
+        res = env.step(action)
+        done = (res.terminated | res.truncated).to(dev)
+        step = {f"obs/{k}": v for k, v in obs.items()}
+        step |= {"action": action, "z": z, "terminated": res.terminated.to(dev)}
+        step |= {f"aux/{k}": v.to(dev) for k, v in res.aux.items()}
+        self.replay.add(step, done)
+        for k, v in res.aux.items():
+            self._accumulate(f"rollout/{k}", v.mean().to(dev))
+        self._accumulate("rollout/root_height", env.backend.state().qpos[:, 2].mean().to(dev))
+        self.obs = {k: v.to(dev) for k, v in res.obs.items()}
+        self.progress.env_steps += env.num_envs
+
+    def _update(self, before: int, after: int) -> None:
+        t = self.cfg.train
+        # A resume without the replay buffer collects (with the policy) until replay holds seed_steps again.
+        if after <= t.seed_steps or len(self.replay) <= min(t.seed_steps, self.replay.capacity // 2) \
+                or t.num_updates == 0:
+            return
+        rounds = after // t.update_every - max(before, t.seed_steps) // t.update_every
+        if rounds <= 0:
+            return
+        for _ in range(rounds * t.num_updates):
+            metrics = self.agent.update(self.replay)
+            self.progress.updates += 1
+            for k, v in metrics.items():
+                self._accumulate(f"train/{k}", v.detach())
+        values = torch.stack([v.float() for v in metrics.values()]) if metrics else torch.zeros(1)
+        if not bool(torch.isfinite(values).all()):
+            self._fail_nonfinite(metrics)
+
+    def _accumulate(self, key: str, value: torch.Tensor) -> None:
+        self._sums[key] = self._sums[key] + value if key in self._sums else value.clone()
+        self._counts[key] = self._counts.get(key, 0) + 1
+
+    def _row(self, seconds: float, steps: int, updates: int) -> dict[str, float]:
+        row = {STEP: float(self.progress.env_steps), "updates": float(self.progress.updates)}
+        row |= {k: float(v) / self._counts[k] for k, v in self._sums.items()}
+        row |= {"time/env_steps_per_s": steps / max(seconds, 1e-9), "time/updates_per_s": updates / max(seconds, 1e-9)}
+        self._sums, self._counts = {}, {}
+        return row
+
+    def _fail_nonfinite(self, metrics: dict[str, torch.Tensor]) -> None:
+        bad_metrics = [k for k, v in metrics.items() if not bool(torch.isfinite(v).all())]
+        bad_tensors = []
+        for name, tensor in _tensors(self.agent.state_dict()):
+            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                bad_tensors.append(name)
+        report = {"env_steps": self.progress.env_steps, "updates": self.progress.updates,
+                  "non_finite_metrics": bad_metrics, "non_finite_tensors": bad_tensors[:50]}
+        path = self.run_dir / "nonfinite.json"
+        path.write_text(json.dumps(report, indent=2))
+        raise NonFiniteError(
+            f"non-finite values after update {self.progress.updates} (env step {self.progress.env_steps}): metrics "
+            f"{bad_metrics}, tensors {bad_tensors[:5]}{' ...' if len(bad_tensors) > 5 else ''}. Nothing was "
+            f"checkpointed from this state; report: {path}. Lower the learning rates or set train.seed to retry.")
+
+
+def _crossed(before: int, after: int, every: int) -> bool:
+    return after // every > before // every
+
+
+def _tensors(tree: Any, prefix: str = ""):
+    if isinstance(tree, torch.Tensor):
+        yield prefix, tree
+    elif isinstance(tree, dict):
+        for k, v in tree.items():
+            yield from _tensors(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(tree, list | tuple):
+        for i, v in enumerate(tree):
+            yield from _tensors(v, f"{prefix}.{i}")
+
+
+def config_yaml(cfg: RunConfig) -> str:
+    return yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False)
