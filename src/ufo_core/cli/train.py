@@ -49,8 +49,6 @@ def train(
                                  agent_config=agent_cls.Config, data=str(data) if data else None,
                                  config_file=config, sets=set_, flags=flags)
         run_dir = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
-        run_dir.mkdir(parents=True, exist_ok=True)
-        cfg.dump(run_dir / "config.yaml")
     agent_cls = get_registry().agent(cfg.algo)
     console.print(f"[bold]{cfg.algo}[/] on [bold]{cfg.robot}[/], preset {cfg.preset}: {cfg.env.num_envs} worlds, "
                   f"{cfg.train.env_steps:,} env steps → {run_dir}")

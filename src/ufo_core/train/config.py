@@ -34,6 +34,10 @@ class TrainConfig(StrictModel):
     keep_checkpoints: int = Field(2, ge=1)
     seed: int = 4728
     device: str = "auto"  # "auto": cuda when available, else cpu
+    tf32: bool = True  # TF32 matmuls on CUDA (the reference's setting)
+    #: cap this process's PyTorch GPU memory (e.g. 24 to check that a preset fits a 24 GB card); the
+    #: simulator's own buffers (MuJoCo-Warp) are allocated outside PyTorch and are not counted
+    gpu_memory_gb: float | None = Field(None, gt=0)
     tensorboard: bool = True
     wandb: bool = False
     wandb_project: str = "ufo"

@@ -23,6 +23,8 @@ def mix_latents(goal: torch.Tensor, expert: torch.Tensor, *, goal_ratio: float, 
     n, dim, device = goal.shape[0], goal.shape[1], goal.device
     if goal_ratio < 0 or expert_ratio < 0 or goal_ratio + expert_ratio > 1:
         raise ValueError(f"goal_ratio {goal_ratio} and expert_ratio {expert_ratio} must be ≥ 0 with a sum ≤ 1")
+    if expert.shape[0] < n:
+        raise ValueError(f"{expert.shape[0]} expert latents for a batch of {n}: need at least one per sample")
     u = torch.rand(n, generator=generator, device=device)
     out = sample_sphere(n, dim, generator=generator, device=device)
     goal_rows = goal[torch.randperm(n, generator=generator, device=device)]
@@ -46,7 +48,7 @@ class ZBuffer:
         self.cursor = 0
 
     def add(self, z: torch.Tensor) -> None:
-        z = z.detach()[-self.storage.shape[0]:]
+        z = z.detach().to(self.storage.dtype)[-self.storage.shape[0]:]
         idx = (self.cursor + torch.arange(z.shape[0], device=z.device)) % self.storage.shape[0]
         self.storage[idx] = z
         self.cursor = (self.cursor + z.shape[0]) % self.storage.shape[0]

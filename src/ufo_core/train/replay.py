@@ -18,7 +18,8 @@ import torch
 
 Tree = dict[str, torch.Tensor]
 #: rejection rounds for drawing a transition whose episode did not end there; each round re-draws only the
-#: rejected rows (no host sync). Episode ends are ~1/500 of rows, so 8 rounds leave ~1e-21 chance per row.
+#: rejected rows without a host sync. Episode ends are ~1/500 of rows, so after 8 rounds a row is almost never
+#: still rejected; if one is (dense episode ends), an exact draw over the valid rows replaces it.
 _REDRAW_ROUNDS = 8
 
 
@@ -64,11 +65,26 @@ class ReplayBuffer:
             bad = self.done[t, e]
             t2, e2 = self._draw(n, generator)
             t, e = torch.where(bad, t2, t), torch.where(bad, e2, e)
-        out = {k: buf[t, e].float() if buf.is_floating_point() else buf[t, e] for k, buf in self.fields.items()}
+        bad = self.done[t, e]
+        if bool(bad.any()):
+            t, e = self._exact_redraw(t, e, bad, generator)
         nxt = (t + 1) % self.slots
-        for k in next_keys:
-            out[f"next/{k}"] = self.fields[k][nxt, e].float()
+        out = {k: _read(buf, t, e) for k, buf in self.fields.items()}
+        out |= {f"next/{k}": _read(self.fields[k], nxt, e) for k in next_keys}
         return out
+
+    def _exact_redraw(self, t, e, bad, generator) -> tuple[torch.Tensor, torch.Tensor]:
+        valid = ~self.done.clone()
+        valid[(self.cursor - 1) % self.slots] = False  # the newest row has no successor yet
+        if self.filled < self.slots:
+            valid[self.filled:] = False
+        flat = torch.nonzero(valid.flatten()).flatten()
+        if flat.numel() == 0:
+            raise ValueError("every stored transition ends an episode: nothing with a successor to sample")
+        pick = flat[torch.randint(flat.numel(), (int(bad.sum()),), generator=generator, device=self.device)]
+        t, e = t.clone(), e.clone()
+        t[bad], e[bad] = pick // self.num_envs, pick % self.num_envs
+        return t, e
 
     def _draw(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Uniform (slot, world) pairs over every stored row but the newest."""
@@ -84,6 +100,13 @@ class ReplayBuffer:
         if state["done"].shape != self.done.shape:
             raise ValueError(f"replay state has shape {tuple(state['done'].shape)} (slots, worlds), this buffer "
                              f"{tuple(self.done.shape)}: resume with the run's buffer size and --num-envs")
-        self.fields = {k: v.to(self.device) for k, v in state["fields"].items()}
+        self.fields = {k: v.to(self.device, self.dtype if v.is_floating_point() else v.dtype, copy=True)
+                       for k, v in state["fields"].items()}
         self.done.copy_(state["done"])
         self.cursor, self.filled = int(state["cursor"]), int(state["filled"])
+
+
+def _read(buf: torch.Tensor, t: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+    """Rows as float32 (whatever the storage precision); integer and boolean fields keep their dtype."""
+    rows = buf[t, e]
+    return rows.float() if rows.is_floating_point() else rows

@@ -31,7 +31,7 @@ def save_state(path: Path, tree: Any) -> None:
             return {_TENSOR: key}
         if isinstance(node, np.ndarray):
             key = f"t{len(tensors)}"
-            tensors[key] = torch.from_numpy(np.ascontiguousarray(node).copy())
+            tensors[key] = torch.from_numpy(node.copy(order="C"))
             return {_ARRAY: key}
         if isinstance(node, dict):
             if all(isinstance(k, str) and not k.startswith("__") for k in node):

@@ -69,6 +69,12 @@ class Trainer:
         self.run_dir = run_dir
         t = cfg.train
         self.device = resolve_device(t.device)
+        if self.device.type == "cuda":
+            torch.backends.cuda.matmul.allow_tf32 = t.tf32
+            torch.backends.cudnn.allow_tf32 = t.tf32
+            if t.gpu_memory_gb is not None:
+                total = torch.cuda.get_device_properties(self.device).total_memory
+                torch.cuda.set_per_process_memory_fraction(min(1.0, t.gpu_memory_gb * 2**30 / total), self.device)
         torch.manual_seed(t.seed)
         self.env = env or build_env(cfg, seed=t.seed)
         self.expert = ExpertMotions(self.env, seed=t.seed + 1) if self.env.motions is not None else None
@@ -126,6 +132,8 @@ class Trainer:
     def run(self, *, on_row=None) -> list[dict[str, float]]:
         """Train until `train.env_steps`; returns the metric rows written by this call."""
         t, env, dev = self.cfg.train, self.env, self.device
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.cfg.dump(self.run_dir / "config.yaml")
         log = RunLog(self.run_dir, tensorboard=t.tensorboard, wandb_project=t.wandb_project if t.wandb else None,
                      resume_step=self.progress.env_steps if self.obs is not None else None,
                      config=self.cfg.model_dump(mode="json"))
@@ -201,6 +209,8 @@ class Trainer:
         row = {STEP: float(self.progress.env_steps), "updates": float(self.progress.updates)}
         row |= {k: float(v) / self._counts[k] for k, v in self._sums.items()}
         row |= {"time/env_steps_per_s": steps / max(seconds, 1e-9), "time/updates_per_s": updates / max(seconds, 1e-9)}
+        if self.device.type == "cuda":
+            row["time/gpu_max_allocated_gb"] = torch.cuda.max_memory_allocated(self.device) / 2**30
         self._sums, self._counts = {}, {}
         return row
 

@@ -1,0 +1,84 @@
+"""The trainer with the real FB agent on the real G1 environment (CPU): finite metrics and a falling FB loss,
+a run folder with the documented layout, and a crashed-then-resumed run that continues exactly like an
+uninterrupted seeded one."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from ufo_core.registry import get_registry
+from ufo_core.train.checkpoint import resolve_checkpoint
+from ufo_core.train.config import resolve_run_config
+from ufo_core.train.run_log import read_metrics
+from ufo_core.train.trainer import Trainer
+
+#: A small FB on 8 worlds: seconds per thousand steps on 2 cores.
+SMALL = [
+    "env.num_envs=8", "env.threads=2",
+    "train.seed_steps=512", "train.update_every=128", "train.num_updates=2", "train.buffer_size=8192",
+    "train.log_every=256", "train.checkpoint_every=1024", "train.tensorboard=false",
+    "agent.batch_size=64", "agent.forward.hidden=64", "agent.critic.hidden=64", "agent.aux_critic.hidden=64",
+    "agent.actor.hidden=64", "agent.backward.hidden=64", "agent.discriminator.hidden=64",
+    "agent.rollout_expert_length=40", "agent.update_z_every_step=20",
+]
+
+
+def small_config(env_steps: int, *extra: str):
+    agent = get_registry().agent("fb")
+    return resolve_run_config(algo="fb", robot="g1", preset="tiny", presets=agent.presets(), agent_config=agent.Config,
+                              sets=[*SMALL, f"train.env_steps={env_steps}", *extra]), agent
+
+
+def comparable(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    return [{k: v for k, v in r.items() if not k.startswith("time/")} for r in rows]
+
+
+class Crash(Exception):
+    pass
+
+
+def test_run_folder_finite_falling_loss_and_exact_resume_after_a_crash(tmp_path: Path):
+    cfg, agent = small_config(3072)
+    straight = Trainer(cfg, tmp_path / "straight", agent).run()
+    assert all(math.isfinite(v) for r in straight for v in r.values())
+    fb = [r["train/fb_loss"] for r in straight if "train/fb_loss" in r]
+    assert len(fb) >= 8
+    assert sum(fb[-3:]) / 3 < 0.75 * sum(fb[:2]) / 2, fb
+    assert (tmp_path / "straight" / "learning_curves.png").stat().st_size > 10_000
+    latest = resolve_checkpoint(tmp_path / "straight")
+    assert latest.name == "step_000000003072"
+    assert {p.name for p in latest.iterdir()} == {"agent.json", "agent.safetensors", "trainer.json",
+                                                  "trainer.safetensors", "replay.json", "replay.safetensors",
+                                                  "config.yaml"}
+    assert len(list((tmp_path / "straight" / "checkpoints").glob("step_*"))) == cfg.train.keep_checkpoints
+
+    crashed_dir = tmp_path / "crashed"
+
+    def crash_after_checkpoint(row):
+        if row["env_steps"] >= 1280:  # one row past the checkpoint at 1024: that row must be dropped on resume
+            raise Crash
+
+    with pytest.raises(Crash):
+        Trainer(cfg, crashed_dir, agent).run(on_row=crash_after_checkpoint)
+    assert resolve_checkpoint(crashed_dir).name == "step_000000001024"
+    assert read_metrics(crashed_dir / "metrics.csv")[-1]["env_steps"] == 1280
+    resumed = Trainer(cfg, crashed_dir, agent)
+    assert resumed.restore(crashed_dir) is True
+    assert resumed.progress.env_steps == 1024
+    resumed.run()
+    assert comparable(read_metrics(crashed_dir / "metrics.csv")) == comparable(straight)
+
+
+def test_resume_without_replay_is_reported_approximate(tmp_path: Path):
+    cfg, agent = small_config(1024, "train.checkpoint_buffer=false")
+    Trainer(cfg, tmp_path, agent).run()
+    checkpoint = resolve_checkpoint(tmp_path)
+    assert not (checkpoint / "replay.json").exists()
+    resumed = Trainer(cfg.model_copy(update={"train": cfg.train.model_copy(update={"env_steps": 1536})}),
+                      tmp_path, agent)
+    assert resumed.restore(tmp_path) is False
+    rows = resumed.run()
+    assert rows and rows[-1]["env_steps"] == 1536
