@@ -16,7 +16,7 @@ $(BIN)/ufo: pyproject.toml plugins/*/pyproject.toml
 install: $(BIN)/ufo
 
 quickstart: $(BIN)/ufo
-	$(BIN)/ufo quickstart --robot g1 --out runs/quickstart
+	$(BIN)/ufo train --algo fb --robot g1 --preset tiny --out runs/quickstart
 
 test: $(BIN)/ufo
 	$(BIN)/python -m pytest -q

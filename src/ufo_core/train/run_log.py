@@ -114,3 +114,20 @@ def plot_learning_curves(metrics_csv: Path, out: Path, *, exclude: tuple[str, ..
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def write_run_report(run_dir: Path, *, title: str, facts: dict[str, str], rows: list[dict[str, float]]) -> Path:
+    """`report.md`: what ran, on what, and where it got to (the last row and the learning-curve plot)."""
+    lines = [f"# {title}", "", *(f"- **{k}**: {v}" for k, v in facts.items()), ""]
+    if rows:
+        last = rows[-1]
+        lines += ["## Last row of metrics.csv", "", "| metric | value |", "|---|---|"]
+        lines += [f"| {k} | {v:.6g} |" for k, v in last.items()]
+        first = next((r for r in rows if any(k.startswith("train/") for k in r)), None)
+        if first is not None and first is not last:
+            lines += ["", "## First and last training rows", "", "| metric | first | last |", "|---|---|---|"]
+            lines += [f"| {k} | {first[k]:.4g} | {last[k]:.4g} |" for k in first if k.startswith("train/") and k in last]
+    lines += ["", "![learning curves](learning_curves.png)", ""]
+    path = run_dir / "report.md"
+    path.write_text("\n".join(lines))
+    return path

@@ -27,7 +27,7 @@ from ufo_core.train.checkpoint import load_part, resolve_checkpoint, save_checkp
 from ufo_core.train.config import RunConfig
 from ufo_core.train.expert import ExpertMotions
 from ufo_core.train.replay import ReplayBuffer
-from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves
+from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves, read_metrics, write_run_report
 
 
 class NonFiniteError(UfoError):
@@ -74,7 +74,8 @@ class Trainer:
             torch.backends.cudnn.allow_tf32 = t.tf32
             if t.gpu_memory_gb is not None:
                 total = torch.cuda.get_device_properties(self.device).total_memory
-                torch.cuda.set_per_process_memory_fraction(min(1.0, t.gpu_memory_gb * 2**30 / total), self.device)
+                index = self.device.index if self.device.index is not None else torch.cuda.current_device()
+                torch.cuda.set_per_process_memory_fraction(min(1.0, t.gpu_memory_gb * 2**30 / total), index)
         torch.manual_seed(t.seed)
         self.env = env or build_env(cfg, seed=t.seed)
         self.expert = ExpertMotions(self.env, seed=t.seed + 1) if self.env.motions is not None else None
@@ -160,7 +161,21 @@ class Trainer:
                         plot_learning_curves(log.path, self.run_dir / "learning_curves.png")
         finally:
             log.close()
+        self._report()
         return written
+
+    def _report(self) -> None:
+        cfg, env = self.cfg, self.env
+        facts = {"algorithm": f"{cfg.algo} (preset {cfg.preset})", "robot": cfg.robot,
+                 "data": cfg.data or "embedded synthetic motions",
+                 "worlds": f"{env.num_envs} on {type(env.backend).__name__} ({env.device})",
+                 "training device": str(self.device) + (f" ({torch.cuda.get_device_name(self.device)})"
+                                                        if self.device.type == "cuda" else ""),
+                 "progress": f"{self.progress.env_steps:,} env steps, {self.progress.updates:,} updates",
+                 "checkpoint": f"checkpoints/{(self.run_dir / 'checkpoints' / 'latest').read_text().strip()}"
+                 if (self.run_dir / "checkpoints" / "latest").exists() else "none"}
+        rows = read_metrics(self.run_dir / "metrics.csv") if (self.run_dir / "metrics.csv").exists() else []
+        write_run_report(self.run_dir, title=f"{cfg.algo} on {cfg.robot}", facts=facts, rows=rows)
 
     def _collect(self) -> None:
         env, dev, t = self.env, self.device, self.cfg.train
