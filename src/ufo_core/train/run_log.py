@@ -126,7 +126,8 @@ def write_run_report(run_dir: Path, *, title: str, facts: dict[str, str], rows: 
         first = next((r for r in rows if any(k.startswith("train/") for k in r)), None)
         if first is not None and first is not last:
             lines += ["", "## First and last training rows", "", "| metric | first | last |", "|---|---|---|"]
-            lines += [f"| {k} | {first[k]:.4g} | {last[k]:.4g} |" for k in first if k.startswith("train/") and k in last]
+            keys = [k for k in first if k.startswith("train/") and k in last]
+            lines += [f"| {k} | {first[k]:.4g} | {last[k]:.4g} |" for k in keys]
     lines += ["", "![learning curves](learning_curves.png)", ""]
     path = run_dir / "report.md"
     path.write_text("\n".join(lines))
