@@ -33,6 +33,15 @@ class ExpertMotions:
         obs = self.env.reference_observations(flat)
         return {k: v.reshape(n, length, *v.shape[1:]) for k, v in obs.items()}
 
+    def transitions(self, windows: int, seq_length: int, keys) -> tuple[dict[str, torch.Tensor],
+                                                                        dict[str, torch.Tensor]]:
+        """(obs, next obs) of `windows` × `seq_length` expert steps, flattened window-major (raw; the given
+        keys that motion frames have)."""
+        frames = self.windows(windows, seq_length + 1)
+        obs = {k: frames[k][:, :-1].reshape(windows * seq_length, -1) for k in keys if k in frames}
+        nxt = {k: frames[k][:, 1:].reshape(windows * seq_length, -1) for k in keys if k in frames}
+        return obs, nxt
+
     def state_dict(self) -> dict:
         return {"generator": self.generator.get_state()}
 

@@ -12,6 +12,7 @@ reset state), so it is excluded; so is the newest row, whose successor is not st
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import torch
@@ -56,8 +57,12 @@ class ReplayBuffer:
         self.cursor = (self.cursor + 1) % self.slots
         self.filled = min(self.filled + 1, self.slots)
 
-    def sample(self, n: int, *, generator: torch.Generator, next_keys: tuple[str, ...] = ()) -> Tree:
-        """n transitions uniformly; also "next/<k>" (the following step's value) for each k in `next_keys`."""
+    def sample(self, n: int, *, generator: torch.Generator, next_keys: tuple[str, ...] = (),
+               future_keys: tuple[str, ...] = (), future_mean: float = 10.0) -> Tree:
+        """n transitions uniformly; also "next/<k>" (the following step's value) for each k in `next_keys`,
+        and "future/<k>" for each k in `future_keys`: the value k ≥ 1 steps later in the same episode, k drawn
+        from a geometric distribution with mean `future_mean` and cut at the episode's last stored step (so
+        k = 1 is the next state). "future_offset" holds the k used."""
         if self.filled < 2:
             raise ValueError("the replay buffer needs at least two vector steps before sampling")
         t, e = self._draw(n, generator)
@@ -71,7 +76,27 @@ class ReplayBuffer:
         nxt = (t + 1) % self.slots
         out = {k: _read(buf, t, e) for k, buf in self.fields.items()}
         out |= {f"next/{k}": _read(self.fields[k], nxt, e) for k in next_keys}
+        if future_keys:
+            offset = self._future_offsets(t, e, future_mean, generator)
+            later = (t + offset) % self.slots
+            out |= {f"future/{k}": _read(self.fields[k], later, e) for k in future_keys}
+            out["future_offset"] = offset
         return out
+
+    def _future_offsets(self, t: torch.Tensor, e: torch.Tensor, mean: float, generator) -> torch.Tensor:
+        if mean < 1:
+            raise ValueError(f"future_mean must be ≥ 1 (k = 1 is the next state), got {mean}")
+        p = 1.0 / mean  # P(k) = p(1−p)^(k−1), k ≥ 1
+        u = torch.rand(t.shape, generator=generator, device=self.device).clamp_min(1e-12)
+        k = 1 + torch.floor(torch.log(u) / math.log1p(-p)).long() if p < 1 else torch.ones_like(t)
+        horizon = min(self.filled - 1, max(1, math.ceil(8 * mean)))
+        steps = torch.arange(1, horizon + 1, device=self.device)
+        rows = (t[:, None] + steps) % self.slots
+        age = (self.cursor - 1 - t) % self.slots  # steps from t to the newest row
+        # the episode's last stored step after t: the first later row that ends it, or the newest row
+        ends = self.done[rows, e[:, None]] | (steps[None] >= age[:, None])
+        last = torch.where(ends.any(1), ends.float().argmax(1) + 1, torch.full_like(t, horizon))
+        return torch.minimum(k, last)
 
     def _exact_redraw(self, t, e, bad, generator) -> tuple[torch.Tensor, torch.Tensor]:
         valid = ~self.done.clone()

@@ -31,7 +31,7 @@ from ufo_core.nn import (
     weighted_aux_reward,
 )
 from ufo_core.protocols import AgentContext
-from ufo_core.train.latent import ZBuffer, mix_latents, relabel, sample_sphere
+from ufo_core.train.latent import RolloutLatents, ZBuffer, mix_latents, relabel, window_latents
 from ufo_core.train.replay import ReplayBuffer
 from ufo_fb.config import PRESETS, FBConfig
 from ufo_fb.losses import fb_measure_loss, orthonormality_loss
@@ -127,7 +127,9 @@ class FBAgent:
         self.generator = torch.Generator(device=self.device).manual_seed(ctx.seed + 10)
         self.z_buffer = ZBuffer(cfg.z_buffer_size, cfg.z_dim, self.device)
         self.obs_keys = sorted(n.normalizer.norms.keys())
-        self._rollout: dict[str, Tensor] | None = None
+        self.rollout = RolloutLatents(cfg.z_dim, update_every=cfg.update_z_every_step,
+                                      use_buffer=cfg.use_mix_rollout, expert_length=cfg.rollout_expert_length,
+                                      expert_fraction=cfg.rollout_expert_fraction, device=self.device)
 
     # ------------------------------------------------------------------ acting
     def act(self, obs: Obs, z: Tensor, *, deterministic: bool = True) -> Tensor:
@@ -136,34 +138,8 @@ class FBAgent:
             return mean if deterministic else sample_action(mean, self.cfg.actor_std, None, self.generator)
 
     def rollout_latents(self, obs: Obs, episode_step: Tensor) -> Tensor:
-        """A world's latent is redrawn every `update_z_every_step` steps of its episode, from the z buffer
-        (what training uses) or the sphere. Every `rollout_expert_length` steps, a `rollout_expert_fraction`
-        of the worlds at that boundary (drawn without replacement) track an expert window instead."""
-        cfg, g = self.cfg, self.generator
-        num = episode_step.shape[0]
-        if self._rollout is None:
-            self._rollout = {"z": torch.zeros(num, cfg.z_dim, device=self.device),
-                             "expert_z": torch.zeros(num, cfg.rollout_expert_length, cfg.z_dim, device=self.device),
-                             "tracking": torch.zeros(num, dtype=torch.bool, device=self.device)}
-        r = self._rollout
-        redraw = episode_step % cfg.update_z_every_step == 0
-        fresh = (self.z_buffer.sample(num, generator=g) if cfg.use_mix_rollout and self.z_buffer.size
-                 else sample_sphere(num, cfg.z_dim, generator=g, device=self.device))
-        r["z"] = torch.where(redraw[:, None], fresh, r["z"])
-        if cfg.rollout_expert_trajectories:
-            boundary = torch.nonzero(episode_step % cfg.rollout_expert_length == 0).flatten()
-            if boundary.numel():
-                r["tracking"][boundary] = False
-                k = round(cfg.rollout_expert_fraction * boundary.numel())
-                if k:
-                    chosen = boundary[torch.randperm(boundary.numel(), generator=g, device=self.device)[:k]]
-                    r["tracking"][chosen] = True
-                    r["expert_z"][chosen] = self._expert_tracking_latents(k)
-        if not cfg.rollout_expert_trajectories:
-            return r["z"]
-        phase = (episode_step % cfg.rollout_expert_length).long()
-        tracked = r["expert_z"][torch.arange(num, device=self.device), phase]
-        return torch.where(r["tracking"][:, None], tracked, r["z"])
+        expert = self._expert_tracking_latents if self.cfg.rollout_expert_trajectories else None
+        return self.rollout(episode_step, z_buffer=self.z_buffer, generator=self.generator, expert_latents=expert)
 
     def _expert_tracking_latents(self, k: int) -> Tensor:
         """(k, L, d): at each step t of k expert windows, project(mean of B over the next seq_length frames)."""
@@ -190,9 +166,11 @@ class FBAgent:
 
         expert_obs = expert_z = None
         if self.cpr or cfg.expert_asm_ratio > 0:
-            expert_obs, expert_next = self._expert_batch()
+            raw_obs, raw_next = self.ctx.expert.transitions(cfg.batch_size // cfg.seq_length, cfg.seq_length,
+                                                            self.obs_keys)
+            expert_obs, expert_next = n.normalizer(raw_obs), n.normalizer(raw_next)
             with torch.no_grad():
-                expert_z = self._encode_windows(expert_next)
+                expert_z = window_latents(n.backward_map(_cat(expert_next, cfg.backward.keys)), cfg.seq_length)
         if self.cpr:
             loss, m = discriminator_loss(n.discriminator, _cat(expert_obs, cfg.discriminator.keys), expert_z,
                                          _cat(obs, cfg.discriminator.keys), rollout_z, gp_coef=cfg.grad_penalty,
@@ -236,23 +214,6 @@ class FBAgent:
         if self.aux:
             soft_update(n.target_aux_critic, n.aux_critic, cfg.critic_target_tau)
         return metrics
-
-    def _expert_batch(self) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-        """batch_size expert transitions as batch_size // seq_length windows of seq_length steps, normalised."""
-        cfg = self.cfg
-        windows = cfg.batch_size // cfg.seq_length
-        frames = self.ctx.expert.windows(windows, cfg.seq_length + 1)
-        frames = {k: v for k, v in frames.items() if k in self.nets.normalizer.norms}
-        obs = self.nets.normalizer({k: v[:, :-1].reshape(-1, v.shape[-1]) for k, v in frames.items()})
-        nxt = self.nets.normalizer({k: v[:, 1:].reshape(-1, v.shape[-1]) for k, v in frames.items()})
-        return obs, nxt
-
-    def _encode_windows(self, next_obs: dict[str, Tensor]) -> Tensor:
-        """Expert latents: project(mean over each window of B(s')), repeated for each step of the window."""
-        seq = self.cfg.seq_length
-        b = self.nets.backward_map(_cat(next_obs, self.cfg.backward.keys))
-        z = project_z(b.view(-1, seq, b.shape[-1]).mean(1))
-        return z.repeat_interleave(seq, dim=0)
 
     def _update_fb(self, obs, action, next_obs, z, discount) -> dict[str, Tensor]:
         cfg, n, g = self.cfg, self.nets, self.generator
@@ -330,7 +291,7 @@ class FBAgent:
         return {"nets": self.nets.state_dict(),
                 "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
                 "generator": self.generator.get_state(), "z_buffer": self.z_buffer.state_dict(),
-                "rollout": self._rollout}
+                "rollout": self.rollout.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.nets.load_state_dict(state["nets"])
@@ -338,5 +299,4 @@ class FBAgent:
             o.load_state_dict(state["optimizers"][k])
         self.generator.set_state(state["generator"].cpu())
         self.z_buffer.load_state_dict(state["z_buffer"])
-        self._rollout = None if state["rollout"] is None else {k: v.to(self.device)
-                                                               for k, v in state["rollout"].items()}
+        self.rollout.load_state_dict(state["rollout"])
