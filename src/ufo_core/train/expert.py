@@ -14,24 +14,25 @@ from ufo_core.env.humanoid import HumanoidEnv
 
 
 class ExpertMotions:
-    def __init__(self, env: HumanoidEnv, *, seed: int):
+    def __init__(self, env: HumanoidEnv, *, seed: int, device: torch.device | None = None):
+        """Windows are gathered on the environment's device and delivered on `device` (the learner's)."""
         if env.motions is None:
             raise ValueError("expert windows need an environment built with a motion library")
         self.env = env
-        self.device = env.device
-        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.device = torch.device(device) if device is not None else env.device
+        self.generator = torch.Generator(device=env.device).manual_seed(seed)
 
     def windows(self, n: int, length: int) -> dict[str, torch.Tensor]:
         """n windows of `length` consecutive frames: each key has shape (n, length, dim). A window starts
         uniformly inside its clip; clips shorter than the window repeat their last frame."""
-        m = self.env.motions
-        clips = torch.as_tensor(self.env.sampler.sample(n), device=self.device)
+        m, dev = self.env.motions, self.env.device
+        clips = torch.as_tensor(self.env.sampler.sample(n), device=dev)
         room = (m.length[clips] - length + 1).clamp(min=1)
-        start = (torch.rand(n, generator=self.generator, device=self.device) * room).long()
-        frames = start[:, None] + torch.arange(length, device=self.device)
+        start = (torch.rand(n, generator=self.generator, device=dev) * room).long()
+        frames = start[:, None] + torch.arange(length, device=dev)
         flat = m.flat_index(clips[:, None].expand(-1, length).reshape(-1), frames.reshape(-1))
         obs = self.env.reference_observations(flat)
-        return {k: v.reshape(n, length, *v.shape[1:]) for k, v in obs.items()}
+        return {k: v.reshape(n, length, *v.shape[1:]).to(self.device) for k, v in obs.items()}
 
     def transitions(self, windows: int, seq_length: int, keys) -> tuple[dict[str, torch.Tensor],
                                                                         dict[str, torch.Tensor]]:

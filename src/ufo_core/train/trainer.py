@@ -78,7 +78,8 @@ class Trainer:
                 torch.cuda.set_per_process_memory_fraction(min(1.0, t.gpu_memory_gb * 2**30 / total), index)
         torch.manual_seed(t.seed)
         self.env = env or build_env(cfg, seed=t.seed)
-        self.expert = ExpertMotions(self.env, seed=t.seed + 1) if self.env.motions is not None else None
+        self.expert = (ExpertMotions(self.env, seed=t.seed + 1, device=self.device)
+                       if self.env.motions is not None else None)
         self.aux_names = tuple(self.env.aux_names)
         self.ctx = AgentContext(obs_dims=self.env.observation_dims, action_dim=self.env.spec.num_joints,
                                 aux_names=self.aux_names, device=self.device, seed=t.seed, expert=self.expert)

@@ -1,4 +1,5 @@
-"""The TeCH agent plugin for ufo (temporal-distance representation, goal-progress reward). The agent is
-built in the TeCH issue; until then this distribution installs and is discovered, but registers no agent."""
+"""The TeCH agent plugin for ufo: a goal encoder φ whose latent distance follows temporal distance (TLDR's
+constrained objective), and a z-conditioned policy trained on the goal-progress reward with a style
+discriminator and an auxiliary critic. Public surface: `TeCHAgent`, `TeCHConfig`, `PRESETS`."""
 
 __version__ = "0.1.0"

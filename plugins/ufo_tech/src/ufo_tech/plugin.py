@@ -1,2 +1,10 @@
-"""Entry point module. It implements no hook yet: `ufo plugins` lists the distribution as registering
-nothing, which is the truth until the agent lands."""
+"""Entry point module: registers the TeCH agent."""
+
+from ufo_core.registry import hookimpl
+
+
+@hookimpl
+def ufo_agents():
+    from ufo_tech.agent import TeCHAgent
+
+    return [TeCHAgent]
