@@ -4,16 +4,23 @@ uninterrupted seeded one."""
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
+import torch
 
 from ufo_core.registry import get_registry
 from ufo_core.train.checkpoint import resolve_checkpoint
 from ufo_core.train.config import resolve_run_config
 from ufo_core.train.run_log import read_metrics
-from ufo_core.train.trainer import Trainer
+from ufo_core.train.trainer import NonFiniteError, Trainer
 
 #: A small FB on 8 worlds: seconds per thousand steps on 2 cores.
 SMALL = [
@@ -82,3 +89,42 @@ def test_resume_without_replay_is_reported_approximate(tmp_path: Path):
     assert resumed.restore(tmp_path) is False
     rows = resumed.run()
     assert rows and rows[-1]["env_steps"] == 1536
+
+
+def test_a_non_finite_update_stops_the_run_naming_the_tensor_before_any_checkpoint(tmp_path: Path):
+    cfg, agent = small_config(2048, "train.checkpoint_every=2048")
+    trainer = Trainer(cfg, tmp_path, agent)
+
+    def poison(row):
+        if row["updates"] > 0:  # corrupt one actor weight the way a blown-up update would
+            with torch.no_grad():
+                next(trainer.agent.nets.actor.parameters()).view(-1)[0] = float("nan")
+
+    with pytest.raises(NonFiniteError, match="actor"):
+        trainer.run(on_row=poison)
+    report = json.loads((tmp_path / "nonfinite.json").read_text())
+    assert report["non_finite_metrics"] and any(name.startswith("nets.actor") for name in report["non_finite_tensors"])
+    assert not (tmp_path / "checkpoints").exists()
+
+
+def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path: Path):
+    """A real `ufo train` process killed with SIGKILL after its first checkpoint, then `--resume`d."""
+    args = ["train", "--algo", "fb", "--robot", "g1", "--preset", "tiny", "--env-steps", "3072", "--seed", "5",
+            *(x for s in SMALL for x in ("--set", s)), "--set", "train.tensorboard=false"]
+    env = {**os.environ, "UFO_CACHE_DIR": str(tmp_path / "cache")}
+    run = lambda *a, **kw: subprocess.run([sys.executable, "-m", "ufo_core", *a], cwd=tmp_path, env=env,  # noqa: E731
+                                          capture_output=True, text=True, timeout=600, **kw)
+    assert run(*args, "--out", "straight").returncode == 0
+    proc = subprocess.Popen([sys.executable, "-m", "ufo_core", *args, "--out", "killed"], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    latest = tmp_path / "killed" / "checkpoints" / "latest"
+    deadline = time.monotonic() + 600
+    while not latest.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert latest.read_text().strip() == "step_000000001024", "the kill should land between checkpoints"
+    resumed = run("train", "--resume", "killed")
+    assert resumed.returncode == 0, resumed.stderr
+    assert comparable(read_metrics(tmp_path / "killed" / "metrics.csv")) == \
+        comparable(read_metrics(tmp_path / "straight" / "metrics.csv"))

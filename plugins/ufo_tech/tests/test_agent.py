@@ -14,8 +14,10 @@ from ufo_tech.losses import tracking_weights
 
 from ufo_core.errors import UfoError
 from ufo_core.nn.layers import project_z
+from ufo_core.train import trainer as trainer_module
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint
 from ufo_core.train.config import resolve_run_config
+from ufo_core.train.run_log import read_metrics
 from ufo_core.train.trainer import Trainer
 
 #: TE-only updates from 256 (seed steps) until the buffer holds 1024 transitions, RL updates after.
@@ -32,12 +34,15 @@ CHECKPOINT = 1024
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_torch_thread():
-    """The simulator's threads and PyTorch's intra-op pool fight over 2 cores (5× slower here); one PyTorch
-    thread keeps this module fast. Restored afterwards."""
+def fast_cpu_runs():
+    """Keeps this module within its time budget on 2 shared cores, restored afterwards: one PyTorch thread (the
+    simulator's threads and PyTorch's intra-op pool fight over the cores, 5× slower), and no learning-curve
+    plots (the core's, tested with the core trainer; seconds per checkpoint with this many metrics)."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
-    yield
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(trainer_module, "plot_learning_curves", lambda *args, **kwargs: None)
+        yield
     torch.set_num_threads(before)
 
 
@@ -136,8 +141,6 @@ def test_crash_and_resume_continue_exactly_with_lambda_restored(straight, tmp_pa
     assert torch.equal(resumed.agent.nets.log_lambda.detach(), saved_log_lam)
     assert resumed.agent.rl_started == saved["rl_started"]
     resumed.run()
-    from ufo_core.train.run_log import read_metrics
-
     assert comparable(read_metrics(tmp_path / "metrics.csv")) == comparable(straight["rows"])
 
 

@@ -142,6 +142,7 @@ class TeCHAgent:
                                       use_buffer=cfg.use_mix_rollout, expert_length=cfg.rollout_expert_length,
                                       expert_fraction=cfg.rollout_expert_fraction, device=self.device)
         self.rl_started = False  # latched once len(replay) reaches te_pretrain_env_steps (checkpointed)
+        self._phase = {False: torch.ones((), device=self.device), True: torch.zeros((), device=self.device)}
 
     # ------------------------------------------------------------------ latents
     def _project(self, z: Tensor) -> Tensor:
@@ -199,7 +200,7 @@ class TeCHAgent:
         obs, next_obs = n.normalizer(obs), n.normalizer(next_obs)
         goals = n.normalizer({k: batch[f"future/obs/{k}"] for k in self.phi_keys}) if future else None
 
-        metrics: dict[str, Tensor] = {"te_only": torch.tensor(0.0 if self.rl_started else 1.0, device=self.device)}
+        metrics: dict[str, Tensor] = {"te_only": self._phase[self.rl_started]}  # 1 while TE-only
         if not self.rl_started or cfg.te_during_rl:
             metrics |= self._update_te(obs, next_obs, goals)
         if not self.rl_started:

@@ -182,13 +182,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     "24gb": {"agent": {}, "env": {"num_envs": 1024},
              "train": {"num_updates": 128, "update_every": 1024, "seed_steps": 10_240, "buffer_size": 2_000_000,
                        "buffer_dtype": "bfloat16"}},
-    # CPU in minutes: small networks, 16 worlds, a short TE-only phase, the paper's update-to-data ratio
-    # (32 per 256), and learning rates raised for a run of ~2k updates.
+    # CPU in minutes: small networks, 16 worlds, a short TE-only phase (until the buffer holds 4096 transitions)
+    # and learning rates raised for a run of ~600 updates. A quarter of the paper's update-to-data ratio (8 per
+    # 256 transitions, vs 32): an RL update at this size took ≈ 0.3 s on a busy CPU core, so the paper's ratio
+    # would make the 20k-step run ≈ 15 minutes. A 1024-step seed phase, so that a 2048-step smoke run trains.
     "tiny": {"agent": {**_networks(256, 2, 2, 128, 256, 2), "z_dim": 32, "batch_size": 256,
                        "te_pretrain_env_steps": 4_096, "rollout_expert_length": 100, "z_buffer_size": 1024,
                        "lr_goal_encoder": 1e-4, "lr_actor": 3e-4, "lr_critic": 3e-4, "lr_aux_critic": 3e-4,
                        "lr_discriminator": 1e-4, "lr_dual": 1e-3},
              "env": {"num_envs": 16, "threads": 2},
-             "train": {"env_steps": 20_000, "seed_steps": 2_048, "update_every": 256, "num_updates": 32,
+             "train": {"env_steps": 20_000, "seed_steps": 1_024, "update_every": 256, "num_updates": 8,
                        "buffer_size": 20_000, "log_every": 1_024, "checkpoint_every": 10_240}},
 }

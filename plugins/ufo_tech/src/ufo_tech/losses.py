@@ -2,10 +2,11 @@
 multiplier λ, the goal-progress reward, and the discounted look-ahead window of tracking latents.
 
 The TE objective (TLDR's dual form) pushes the latents of arbitrary state pairs (s, g) apart, through a
-saturating −softplus_β(S − d), while each one-step change φ(s') − φ(s) must stay inside a unit ball:
-maximise J = mean_i[−softplus_β(S − d_i)] + λ·mean_i c_i with λ held fixed, where c_i ≥ 0 means the constraint
-holds. Then λ follows dual descent on log λ·mean(c): it grows while the constraint is violated on average and
-shrinks once it holds. The optimum makes latent distance a (scaled) temporal distance.
+saturating −softplus_β(S − d), while each one-step change φ(s') − φ(s) must stay small (||Δφ||² ≤ d in the
+reference's sphere geometry, ≤ 1 in TLDR's free one): maximise J = mean_i[−softplus_β(S − d_i)] + λ·mean_i c_i
+with λ held fixed, where the slack c_i ≥ 0 means the constraint holds. Then λ follows dual descent on
+log λ·mean(c): it grows while the constraint is violated on average and shrinks once it holds. At the optimum
+latent distance is a (scaled) temporal distance: in the free geometry, d(s, g) ≤ the number of steps from s to g.
 """
 
 from __future__ import annotations
