@@ -103,19 +103,21 @@ def test_te_pretraining_trains_only_phi_and_lambda(straight):
     init, pre = straight["init"], straight["pretrain"]
     assert changed(init, pre, "goal_encoder.")
     assert not torch.equal(init["log_lambda"], pre["log_lambda"])
-    for net in ("actor.", "critic.", "target_critic.", "discriminator.", "aux_critic.", "target_aux_critic."):
+    for net in ("actor.", "critic.online.", "critic.target.", "discriminator.", "aux_critic.online.",
+                "aux_critic.target."):
         assert not changed(init, pre, net), net
     assert straight["z_buffer_size"] == 0  # no mixed latents before RL
 
 
 def test_rl_updates_every_network_and_soft_update_the_aux_target(straight):
     pre, final = straight["pretrain"], snapshot(straight["trainer"].agent)
-    for net in ("goal_encoder.", "actor.", "critic.", "target_critic.", "discriminator.", "aux_critic.",
-                "target_aux_critic."):
+    for net in ("goal_encoder.", "actor.", "critic.online.", "critic.target.", "discriminator.", "aux_critic.online.",
+                "aux_critic.target."):
         assert changed(pre, final, net), net
     # the aux target moved by Polyak steps only: it stays far closer to its start than the online aux critic
-    key = next(k for k in final if k.startswith("aux_critic.") and k.endswith("weight") and final[k].dim() == 3)
-    target_move = (final[f"target_{key}"] - pre[f"target_{key}"]).norm()
+    key = next(k for k in final if k.startswith("aux_critic.online.") and k.endswith("weight") and final[k].dim() == 3)
+    target = key.replace(".online.", ".target.")
+    target_move = (final[target] - pre[target]).norm()
     online_move = (final[key] - pre[key]).norm()
     assert 0 < target_move < online_move
 
@@ -150,8 +152,8 @@ def test_state_dict_round_trip_into_a_fresh_agent(straight):
     fresh.load_state_dict(trained.state_dict())
     assert torch.equal(fresh.nets.log_lambda, trained.nets.log_lambda)
     assert fresh.rl_started is True
-    assert fresh.optimizers["dual"].state_dict()["state"][0]["step"] == \
-        trained.optimizers["dual"].state_dict()["state"][0]["step"]
+    assert fresh.optimizers.optimizers["dual"].state_dict()["state"][0]["step"] == \
+        trained.optimizers.optimizers["dual"].state_dict()["state"][0]["step"]
     assert fresh.z_buffer.size == trained.z_buffer.size
     goals = straight["trainer"].expert.windows(3, 1)
     goals = {k: v[:, 0] for k, v in goals.items()}

@@ -1,6 +1,24 @@
 """Neural-network building blocks shared by the algorithm plugins (FB, TeCH)."""
 
-from ufo_core.nn.critic import critic_td_loss, weighted_aux_reward
+from ufo_core.nn.config import (
+    ACTOR_KEYS,
+    CRITIC_KEYS,
+    ENCODER_KEYS,
+    REFERENCE_AUX_SCALING,
+    ActorConfig,
+    DiscriminatorConfig,
+    EncoderConfig,
+    EnsembleConfig,
+    build_actor,
+    build_discriminator,
+    build_encoder,
+    build_ensemble,
+    check_keys,
+    concat,
+    frozen_copy,
+    small_networks,
+)
+from ufo_core.nn.critic import AuxiliaryCritic, Critic, check_aux_scaling, critic_td_loss, weighted_aux_reward
 from ufo_core.nn.discriminator import Discriminator, discriminator_loss, gradient_penalty
 from ufo_core.nn.layers import (
     Block,
@@ -18,26 +36,47 @@ from ufo_core.nn.layers import (
     soft_update,
 )
 from ufo_core.nn.normalizers import ObsNormalizer, RewardScaler
+from ufo_core.nn.optim import Optimizers
 
 __all__ = [
+    "ACTOR_KEYS",
+    "CRITIC_KEYS",
+    "ENCODER_KEYS",
+    "REFERENCE_AUX_SCALING",
+    "ActorConfig",
+    "AuxiliaryCritic",
     "Block",
+    "Critic",
     "DenseParallel",
     "Discriminator",
+    "DiscriminatorConfig",
+    "EncoderConfig",
+    "EnsembleConfig",
     "LatentEncoder",
     "ObsNormalizer",
+    "Optimizers",
     "ParallelLayerNorm",
     "ResidualActor",
     "ResidualBlock",
     "ResidualEnsemble",
     "RewardScaler",
+    "build_actor",
+    "build_discriminator",
+    "build_encoder",
+    "build_ensemble",
+    "check_aux_scaling",
+    "check_keys",
+    "concat",
     "critic_td_loss",
     "discriminator_loss",
+    "frozen_copy",
     "gradient_penalty",
     "init_weights",
     "pessimistic",
     "project_z",
     "residual_embedding",
     "sample_action",
+    "small_networks",
     "soft_update",
     "weighted_aux_reward",
 ]

@@ -17,11 +17,12 @@ def sample_sphere(n: int, dim: int, *, generator: torch.Generator, device: torch
     return project_z(torch.randn(n, dim, generator=generator, device=device))
 
 
-def window_latents(embeddings: torch.Tensor, seq_length: int) -> torch.Tensor:
-    """Latents of consecutive windows: (W·seq, d) embeddings, window-major → project(mean over each window),
-    repeated for each step of its window (W·seq, d). How expert windows become expert latents."""
-    z = project_z(embeddings.view(-1, seq_length, embeddings.shape[-1]).mean(1))
-    return z.repeat_interleave(seq_length, dim=0)
+def window_latents(embeddings: torch.Tensor, seq_length: int, *, project: bool = True) -> torch.Tensor:
+    """Latents of consecutive windows: (W·seq, d) embeddings, window-major → the mean over each window
+    (projected onto the sphere unless `project` is off), repeated for each step of its window (W·seq, d). How
+    expert windows become expert latents."""
+    z = embeddings.view(-1, seq_length, embeddings.shape[-1]).mean(1)
+    return (project_z(z) if project else z).repeat_interleave(seq_length, dim=0)
 
 
 def mix_latents(goal: torch.Tensor, expert: torch.Tensor, *, goal_ratio: float, expert_ratio: float,

@@ -16,19 +16,23 @@ import torch
 from torch import Tensor, nn
 
 from ufo_core.nn import (
-    Discriminator,
-    LatentEncoder,
+    AuxiliaryCritic,
+    Critic,
     ObsNormalizer,
-    ResidualActor,
-    ResidualEnsemble,
-    RewardScaler,
-    critic_td_loss,
+    Optimizers,
+    build_actor,
+    build_discriminator,
+    build_encoder,
+    build_ensemble,
+    check_aux_scaling,
+    check_keys,
+    concat,
     discriminator_loss,
+    frozen_copy,
     pessimistic,
     project_z,
     sample_action,
     soft_update,
-    weighted_aux_reward,
 )
 from ufo_core.protocols import AgentContext
 from ufo_core.train.latent import RolloutLatents, ZBuffer, mix_latents, relabel, window_latents
@@ -39,56 +43,26 @@ from ufo_fb.losses import fb_measure_loss, orthonormality_loss
 Obs = Mapping[str, Tensor]
 
 
-def _cat(obs: Obs, keys: list[str]) -> Tensor:
-    return torch.cat([obs[k] for k in keys], dim=-1)
-
-
 class FBNetworks(nn.Module):
     """Every network of the agent, with target copies, in one module (one state dict, one export source)."""
 
     def __init__(self, cfg: FBConfig, obs_dims: dict[str, int], action_dim: int, *, cpr: bool, aux: bool):
         super().__init__()
-        width = lambda keys: sum(obs_dims[k] for k in keys)  # noqa: E731
-        keys = {*cfg.forward.keys, *cfg.actor.keys, *cfg.backward.keys}
+        keys = [*cfg.forward.keys, *cfg.actor.keys, *cfg.backward.keys]
+        keys += [*cfg.critic.keys, *cfg.discriminator.keys] if cpr else []
+        keys += cfg.aux_critic.keys if aux else []
+        self.normalizer = ObsNormalizer(check_keys("FB", keys, obs_dims), cfg.normalizer_momentum)
+        self.forward_map = build_ensemble(cfg.forward, obs_dims, cfg.z_dim, action_dim, cfg.z_dim)
+        self.backward_map = build_encoder(cfg.backward, obs_dims, cfg.z_dim)
+        self.actor = build_actor(cfg.actor, obs_dims, cfg.z_dim, action_dim)
+        self.target_forward_map = frozen_copy(self.forward_map)
+        self.target_backward_map = frozen_copy(self.backward_map)
         if cpr:
-            keys |= {*cfg.critic.keys, *cfg.discriminator.keys}
+            self.discriminator = build_discriminator(cfg.discriminator, obs_dims, cfg.z_dim)
+            self.critic = Critic(cfg.critic, obs_dims, cfg.z_dim, action_dim)
         if aux:
-            keys |= set(cfg.aux_critic.keys)
-        missing = sorted(keys - set(obs_dims))
-        if missing:
-            raise ValueError(f"FB networks read observation keys {missing}, which the environment does not provide "
-                             f"(it has {sorted(obs_dims)}): fix the agent's *.keys settings")
-        self.normalizer = ObsNormalizer({k: obs_dims[k] for k in sorted(keys)}, cfg.normalizer_momentum)
-
-        def ensemble(c, out: int) -> ResidualEnsemble:
-            return ResidualEnsemble(width(c.keys), cfg.z_dim, action_dim, out, hidden=c.hidden, depth=c.depth,
-                                    embed_depth=c.embed_depth, ensemble=c.ensemble)
-
-        self.forward_map = ensemble(cfg.forward, cfg.z_dim)
-        self.backward_map = LatentEncoder(width(cfg.backward.keys), cfg.z_dim, hidden=cfg.backward.hidden,
-                                          hidden_layers=cfg.backward.hidden_layers)
-        self.actor = ResidualActor(width(cfg.actor.keys), cfg.z_dim, action_dim, hidden=cfg.actor.hidden,
-                                   depth=cfg.actor.depth, embed_depth=cfg.actor.embed_depth)
-        self.target_forward_map = _frozen_copy(self.forward_map)
-        self.target_backward_map = _frozen_copy(self.backward_map)
-        if cpr:
-            self.discriminator = Discriminator(width(cfg.discriminator.keys), cfg.z_dim,
-                                               hidden=cfg.discriminator.hidden,
-                                               hidden_layers=cfg.discriminator.hidden_layers)
-            self.critic = ensemble(cfg.critic, 1)
-            self.target_critic = _frozen_copy(self.critic)
-        if aux:
-            self.aux_critic = ensemble(cfg.aux_critic, 1)
-            self.target_aux_critic = _frozen_copy(self.aux_critic)
-            self.aux_scaler = RewardScaler(cfg.aux_reward_tau)
-
-
-def _frozen_copy(module: nn.Module) -> nn.Module:
-    import copy
-
-    target = copy.deepcopy(module)
-    target.requires_grad_(False)
-    return target
+            self.aux_critic = AuxiliaryCritic(cfg.aux_critic, obs_dims, cfg.z_dim, action_dim,
+                                              scaling=cfg.aux_reward_scaling, reward_tau=cfg.aux_reward_tau)
 
 
 class FBAgent:
@@ -108,22 +82,17 @@ class FBAgent:
             raise ValueError("FB with CPR, expert latents or expert rollouts needs motion data; set agent.reg_coeff=0, "
                              "agent.expert_asm_ratio=0 and agent.rollout_expert_trajectories=false for plain FB")
         if self.aux:
-            unknown = sorted(set(cfg.aux_reward_scaling) - set(ctx.aux_names))
-            if unknown:
-                raise ValueError(f"agent.aux_reward_scaling names {unknown}, which the environment does not report "
-                                 f"(it has {list(ctx.aux_names)})")
+            check_aux_scaling(cfg.aux_reward_scaling, ctx.aux_names)
         self.nets = FBNetworks(cfg, ctx.obs_dims, ctx.action_dim, cpr=self.cpr, aux=self.aux).to(self.device)
         n = self.nets
-        adam = torch.optim.Adam
-        self.optimizers: dict[str, torch.optim.Optimizer] = {
-            "forward": adam(n.forward_map.parameters(), lr=cfg.lr_f),
-            "backward": adam(n.backward_map.parameters(), lr=cfg.lr_b),
-            "actor": adam(n.actor.parameters(), lr=cfg.lr_actor)}
+        groups = {"forward": (n.forward_map.parameters(), cfg.lr_f),
+                  "backward": (n.backward_map.parameters(), cfg.lr_b), "actor": (n.actor.parameters(), cfg.lr_actor)}
         if self.cpr:
-            self.optimizers["discriminator"] = adam(n.discriminator.parameters(), lr=cfg.lr_discriminator)
-            self.optimizers["critic"] = adam(n.critic.parameters(), lr=cfg.lr_critic)
+            groups |= {"discriminator": (n.discriminator.parameters(), cfg.lr_discriminator),
+                       "critic": (n.critic.online.parameters(), cfg.lr_critic)}
         if self.aux:
-            self.optimizers["aux_critic"] = adam(n.aux_critic.parameters(), lr=cfg.lr_aux_critic)
+            groups["aux_critic"] = (n.aux_critic.online.parameters(), cfg.lr_aux_critic)
+        self.optimizers = Optimizers(groups, clip_grad_norm=cfg.clip_grad_norm)
         self.generator = torch.Generator(device=self.device).manual_seed(ctx.seed + 10)
         self.z_buffer = ZBuffer(cfg.z_buffer_size, cfg.z_dim, self.device)
         self.obs_keys = sorted(n.normalizer.norms.keys())
@@ -134,7 +103,7 @@ class FBAgent:
     # ------------------------------------------------------------------ acting
     def act(self, obs: Obs, z: Tensor, *, deterministic: bool = True) -> Tensor:
         with torch.no_grad():
-            mean = self.nets.actor(_cat(self.nets.normalizer(obs), self.cfg.actor.keys), z)
+            mean = self.nets.actor(concat(self.nets.normalizer(obs), self.cfg.actor.keys), z)
             return mean if deterministic else sample_action(mean, self.cfg.actor_std, None, self.generator)
 
     def rollout_latents(self, obs: Obs, episode_step: Tensor) -> Tensor:
@@ -146,7 +115,7 @@ class FBAgent:
         cfg = self.cfg
         frames = self.ctx.expert.windows(k, cfg.rollout_expert_length + cfg.seq_length)
         with torch.no_grad():
-            b = self.nets.backward_map(_cat(self.nets.normalizer(frames), cfg.backward.keys))
+            b = self.nets.backward_map(concat(self.nets.normalizer(frames), cfg.backward.keys))
         # window τ = t+1 .. t+seq (next states of steps t .. t+seq−1)
         windows = b[:, 1:].unfold(1, cfg.seq_length, 1)[:, :cfg.rollout_expert_length]  # (k, L, d, seq)
         return project_z(windows.mean(-1))
@@ -170,16 +139,16 @@ class FBAgent:
                                                             self.obs_keys)
             expert_obs, expert_next = n.normalizer(raw_obs), n.normalizer(raw_next)
             with torch.no_grad():
-                expert_z = window_latents(n.backward_map(_cat(expert_next, cfg.backward.keys)), cfg.seq_length)
+                expert_z = window_latents(n.backward_map(concat(expert_next, cfg.backward.keys)), cfg.seq_length)
         if self.cpr:
-            loss, m = discriminator_loss(n.discriminator, _cat(expert_obs, cfg.discriminator.keys), expert_z,
-                                         _cat(obs, cfg.discriminator.keys), rollout_z, gp_coef=cfg.grad_penalty,
+            loss, m = discriminator_loss(n.discriminator, concat(expert_obs, cfg.discriminator.keys), expert_z,
+                                         concat(obs, cfg.discriminator.keys), rollout_z, gp_coef=cfg.grad_penalty,
                                          generator=g)
-            self._step(["discriminator"], loss)
+            self.optimizers.step(["discriminator"], loss)
             metrics |= m
 
         with torch.no_grad():
-            goal = n.backward_map(_cat(next_obs, cfg.backward.keys))
+            goal = n.backward_map(concat(next_obs, cfg.backward.keys))
             mixed = mix_latents(goal, expert_z if expert_z is not None else goal, goal_ratio=cfg.train_goal_ratio,
                                 expert_ratio=cfg.expert_asm_ratio, generator=g)
             self.z_buffer.add(mixed)
@@ -187,79 +156,64 @@ class FBAgent:
 
         metrics |= self._update_fb(obs, action, next_obs, z, discount)
         with torch.no_grad():
-            next_action = sample_action(n.actor(_cat(next_obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
+            next_action = sample_action(n.actor(concat(next_obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
         if self.cpr:
             with torch.no_grad():
-                reward = n.discriminator.reward(_cat(obs, cfg.discriminator.keys), z)[:, 0]
-            loss, q = critic_td_loss(n.critic, n.target_critic, obs=_cat(obs, cfg.critic.keys), action=action, z=z,
-                                     next_obs=_cat(next_obs, cfg.critic.keys), next_action=next_action,
-                                     reward=reward, discount=discount, pessimism=cfg.critic_pessimism)
-            self._step(["critic"], loss)
+                reward = n.discriminator.reward(concat(obs, cfg.discriminator.keys), z)[:, 0]
+            loss, q = n.critic.loss(obs=obs, action=action, z=z, next_obs=next_obs, next_action=next_action,
+                                    reward=reward, discount=discount, pessimism=cfg.critic_pessimism)
+            self.optimizers.step(["critic"], loss)
             metrics |= {"critic_loss": loss.detach(), "critic_q": q, "disc_reward": reward.mean()}
         if self.aux:
-            aux = {k[4:]: v for k, v in batch.items() if k.startswith("aux/")}
-            reward = n.aux_scaler(weighted_aux_reward(aux, cfg.aux_reward_scaling))
-            loss, q = critic_td_loss(n.aux_critic, n.target_aux_critic, obs=_cat(obs, cfg.aux_critic.keys),
-                                     action=action, z=z, next_obs=_cat(next_obs, cfg.aux_critic.keys),
-                                     next_action=next_action, reward=reward, discount=discount,
-                                     pessimism=cfg.aux_critic_pessimism)
-            self._step(["aux_critic"], loss)
+            reward = n.aux_critic.reward(batch)
+            loss, q = n.aux_critic.loss(obs=obs, action=action, z=z, next_obs=next_obs, next_action=next_action,
+                                        reward=reward, discount=discount, pessimism=cfg.aux_critic_pessimism)
+            self.optimizers.step(["aux_critic"], loss)
             metrics |= {"aux_critic_loss": loss.detach(), "aux_critic_q": q, "aux_reward": reward.mean()}
         metrics |= self._update_actor(obs, z)
 
         soft_update(n.target_forward_map, n.forward_map, cfg.fb_target_tau)
         soft_update(n.target_backward_map, n.backward_map, cfg.fb_target_tau)
         if self.cpr:
-            soft_update(n.target_critic, n.critic, cfg.critic_target_tau)
+            n.critic.update_target(cfg.critic_target_tau)
         if self.aux:
-            soft_update(n.target_aux_critic, n.aux_critic, cfg.critic_target_tau)
+            n.aux_critic.update_target(cfg.critic_target_tau)
         return metrics
 
     def _update_fb(self, obs, action, next_obs, z, discount) -> dict[str, Tensor]:
         cfg, n, g = self.cfg, self.nets, self.generator
         fkeys, bkeys = cfg.forward.keys, cfg.backward.keys
         with torch.no_grad():
-            next_action = sample_action(n.actor(_cat(next_obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
-            target_f = n.target_forward_map(_cat(next_obs, fkeys), z, next_action)  # (k, N, d)
-            target_b = n.target_backward_map(_cat(next_obs, bkeys))  # (N, d)
+            next_action = sample_action(n.actor(concat(next_obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
+            target_f = n.target_forward_map(concat(next_obs, fkeys), z, next_action)  # (k, N, d)
+            target_b = n.target_backward_map(concat(next_obs, bkeys))  # (N, d)
             target_m = pessimistic(target_f @ target_b.T, cfg.fb_pessimism)  # (N, N)
-        f = n.forward_map(_cat(obs, fkeys), z, action)
-        b = n.backward_map(_cat(next_obs, bkeys))
+        f = n.forward_map(concat(obs, fkeys), z, action)
+        b = n.backward_map(concat(next_obs, bkeys))
         fb_loss, off, diag = fb_measure_loss(f @ b.T, target_m, discount)
         ortho = orthonormality_loss(b)
-        self._step(["forward", "backward"], fb_loss + cfg.ortho_coef * ortho)
+        self.optimizers.step(["forward", "backward"], fb_loss + cfg.ortho_coef * ortho)
         return {"fb_loss": fb_loss.detach(), "fb_offdiag": off, "fb_diag": diag, "ortho_loss": ortho.detach(),
                 "b_norm": b.detach().norm(dim=-1).mean()}
 
     def _update_actor(self, obs, z) -> dict[str, Tensor]:
         cfg, n, g = self.cfg, self.nets, self.generator
-        action = sample_action(n.actor(_cat(obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
-        f = n.forward_map(_cat(obs, cfg.forward.keys), z, action)
+        action = sample_action(n.actor(concat(obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
+        f = n.forward_map(concat(obs, cfg.forward.keys), z, action)
         q_fb = pessimistic((f * z).sum(-1), cfg.actor_pessimism)
         loss = -q_fb.mean()
         scale = q_fb.abs().mean().detach() if cfg.scale_reg else 1.0
         metrics = {"q_fb": q_fb.mean().detach()}
         if self.cpr:
-            q_d = pessimistic(n.critic(_cat(obs, cfg.critic.keys), z, action)[..., 0], cfg.actor_pessimism)
+            q_d = n.critic.value(obs, z, action, cfg.actor_pessimism)
             loss = loss - cfg.reg_coeff * scale * q_d.mean()
             metrics["q_disc"] = q_d.mean().detach()
         if self.aux:
-            q_aux = pessimistic(n.aux_critic(_cat(obs, cfg.aux_critic.keys), z, action)[..., 0], cfg.actor_pessimism)
+            q_aux = n.aux_critic.value(obs, z, action, cfg.actor_pessimism)
             loss = loss - cfg.reg_coeff_aux * scale * q_aux.mean()
             metrics["q_aux"] = q_aux.mean().detach()
-        self._step(["actor"], loss)
+        self.optimizers.step(["actor"], loss)
         return metrics | {"actor_loss": loss.detach()}
-
-    def _step(self, names: list[str], loss: Tensor) -> None:
-        opts = [self.optimizers[k] for k in names]
-        for opt in opts:
-            opt.zero_grad(set_to_none=True)
-        loss.backward()
-        for opt in opts:
-            if self.cfg.clip_grad_norm > 0:
-                params = [p for group in opt.param_groups for p in group["params"]]
-                torch.nn.utils.clip_grad_norm_(params, self.cfg.clip_grad_norm)
-            opt.step()
 
     # ------------------------------------------------------------------ inference
     def infer_z(self, task: str, data: Any) -> Tensor:
@@ -270,9 +224,9 @@ class FBAgent:
         n = self.nets
         with torch.no_grad():
             if task == "goal":
-                return n.backward_map(_cat(n.normalizer(data), self.cfg.backward.keys))
+                return n.backward_map(concat(n.normalizer(data), self.cfg.backward.keys))
             if task == "tracking":
-                b = n.backward_map(_cat(n.normalizer(data), self.cfg.backward.keys))
+                b = n.backward_map(concat(n.normalizer(data), self.cfg.backward.keys))
                 seq = self.cfg.seq_length
                 padded = torch.cat([b[1:], b[-1:].expand(seq, -1)])  # the last frames repeat the final state
                 return project_z(padded.unfold(0, seq, 1)[: b.shape[0]].mean(-1))
@@ -282,21 +236,20 @@ class FBAgent:
                 size = self.cfg.inference_batch_size
                 for i in range(0, reward.shape[0], size):
                     chunk = n.normalizer({k: v[i:i + size] for k, v in obs.items()})
-                    total += (reward[i:i + size, None] * n.backward_map(_cat(chunk, self.cfg.backward.keys))).sum(0)
+                    total += (reward[i:i + size, None] * n.backward_map(concat(chunk, self.cfg.backward.keys))).sum(0)
                 return project_z(total)
         raise ValueError(f"unknown task '{task}' for the FB agent: choose goal, tracking or reward")
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
         return {"nets": self.nets.state_dict(),
-                "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+                "optimizers": self.optimizers.state_dict(),
                 "generator": self.generator.get_state(), "z_buffer": self.z_buffer.state_dict(),
                 "rollout": self.rollout.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.nets.load_state_dict(state["nets"])
-        for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+        self.optimizers.load_state_dict(state["optimizers"])
         self.generator.set_state(state["generator"].cpu())
         self.z_buffer.load_state_dict(state["z_buffer"])
         self.rollout.load_state_dict(state["rollout"])

@@ -14,55 +14,24 @@ from typing import Any
 from pydantic import Field, model_validator
 
 from ufo_core.config import StrictModel
-
-CRITIC_KEYS = ["state", "privileged_state", "last_action", "history_actor"]
-ACTOR_KEYS = ["state", "last_action", "history_actor"]
-ENCODER_KEYS = ["state", "privileged_state"]
-
-#: c_k of Σ c_k·aux_k, the reference's weights (aux terms are positive magnitudes, so weights are ≤ 0).
-PAPER_AUX_SCALING = {"action_rate": -0.1, "feet_ori": -0.4, "ankle_roll": -4.0, "limits_dof_pos": -10.0,
-                     "slippage": -2.0, "undesired_contact": -1.0, "torques": 0.0, "limits_torque": 0.0}
-
-
-class Ensemble(StrictModel):
-    """A residual ensemble (F or a critic): `embed_depth` is the depth of each input embedding."""
-
-    hidden: int = Field(2048, ge=2)
-    depth: int = Field(6, ge=0)
-    embed_depth: int = Field(6, ge=2)
-    ensemble: int = Field(2, ge=1)
-    keys: list[str] = CRITIC_KEYS
-
-
-class Actor(StrictModel):
-    hidden: int = Field(2048, ge=2)
-    depth: int = Field(6, ge=0)
-    embed_depth: int = Field(2, ge=2)
-    keys: list[str] = ACTOR_KEYS
-
-
-class Encoder(StrictModel):
-    """B, the backward map onto the sphere of radius √z_dim."""
-
-    hidden: int = Field(256, ge=1)
-    hidden_layers: int = Field(1, ge=1)
-    keys: list[str] = ENCODER_KEYS
-
-
-class DiscriminatorNet(StrictModel):
-    hidden: int = Field(1024, ge=1)
-    hidden_layers: int = Field(3, ge=1)
-    keys: list[str] = ENCODER_KEYS
+from ufo_core.nn.config import (
+    REFERENCE_AUX_SCALING,
+    ActorConfig,
+    DiscriminatorConfig,
+    EncoderConfig,
+    EnsembleConfig,
+    small_networks,
+)
 
 
 class FBConfig(StrictModel):
     z_dim: int = Field(256, ge=2)
-    forward: Ensemble = Ensemble()
-    backward: Encoder = Encoder()
-    actor: Actor = Actor()
-    critic: Ensemble = Ensemble()
-    aux_critic: Ensemble = Ensemble()
-    discriminator: DiscriminatorNet = DiscriminatorNet()
+    forward: EnsembleConfig = EnsembleConfig()
+    backward: EncoderConfig = EncoderConfig()  # B, onto the sphere of radius √z_dim
+    actor: ActorConfig = ActorConfig()
+    critic: EnsembleConfig = EnsembleConfig()
+    aux_critic: EnsembleConfig = EnsembleConfig()
+    discriminator: DiscriminatorConfig = DiscriminatorConfig()
     normalizer_momentum: float = Field(0.01, gt=0, le=1)
 
     batch_size: int = Field(1024, ge=2)
@@ -101,7 +70,7 @@ class FBConfig(StrictModel):
     scale_reg: bool = True
     grad_penalty: float = Field(10.0, ge=0)
     reg_coeff_aux: float = Field(0.02, ge=0)  # λ_aux; 0 turns the auxiliary critic off
-    aux_reward_scaling: dict[str, float] = PAPER_AUX_SCALING
+    aux_reward_scaling: dict[str, float] = REFERENCE_AUX_SCALING
     aux_reward_tau: float = Field(0.99, gt=0, lt=1)
 
     inference_batch_size: int = Field(500_000, ge=1)
@@ -114,13 +83,6 @@ class FBConfig(StrictModel):
         if self.train_goal_ratio + self.expert_asm_ratio > 1:
             raise ValueError("train_goal_ratio + expert_asm_ratio must be ≤ 1 (the rest are random latents)")
         return self
-
-
-def _networks(hidden: int, depth: int, embed_depth: int, b_hidden: int, d_hidden: int, d_layers: int) -> dict:
-    ens = {"hidden": hidden, "depth": depth, "embed_depth": embed_depth}
-    return {"forward": ens, "critic": ens, "aux_critic": ens,
-            "actor": {"hidden": hidden, "depth": depth, "embed_depth": 2},
-            "backward": {"hidden": b_hidden}, "discriminator": {"hidden": d_hidden, "hidden_layers": d_layers}}
 
 
 #: Each preset is a partial run config: the agent's section and the trainer schedule it was tuned with.
@@ -136,7 +98,8 @@ PRESETS: dict[str, dict[str, Any]] = {
              "train": {"num_updates": 16, "update_every": 1024, "seed_steps": 10_240, "buffer_size": 2_000_000,
                        "buffer_dtype": "bfloat16"}},
     # CPU in minutes: small networks, 16 worlds, short episodes of memory.
-    "tiny": {"agent": {**_networks(256, 2, 2, 128, 256, 2), "z_dim": 32, "batch_size": 256,
+    "tiny": {"agent": {**small_networks(256, 2, 128, 256, 2, ensembles=("forward", "critic", "aux_critic"),
+                                        encoder="backward"), "z_dim": 32, "batch_size": 256,
                        "rollout_expert_length": 100, "update_z_every_step": 50, "z_buffer_size": 1024,
                        "lr_b": 1e-4, "lr_discriminator": 1e-4, "ortho_coef": 1.0},
              "env": {"num_envs": 16, "threads": 2},

@@ -12,7 +12,6 @@ why is in `ufo_tech.config`.
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -22,22 +21,22 @@ from torch import Tensor, nn
 
 from ufo_core.errors import UfoError
 from ufo_core.nn import (
-    Discriminator,
-    LatentEncoder,
+    AuxiliaryCritic,
+    Critic,
     ObsNormalizer,
-    ResidualActor,
-    ResidualEnsemble,
-    RewardScaler,
-    critic_td_loss,
+    Optimizers,
+    build_actor,
+    build_discriminator,
+    build_encoder,
+    check_aux_scaling,
+    check_keys,
+    concat,
     discriminator_loss,
-    pessimistic,
     project_z,
     sample_action,
-    soft_update,
-    weighted_aux_reward,
 )
 from ufo_core.protocols import AgentContext
-from ufo_core.train.latent import RolloutLatents, ZBuffer, mix_latents, relabel
+from ufo_core.train.latent import RolloutLatents, ZBuffer, mix_latents, relabel, window_latents
 from ufo_core.train.replay import ReplayBuffer
 from ufo_tech.config import PRESETS, TeCHConfig
 from ufo_tech.losses import discounted_window, dual_loss, progress_reward, te_objective, tracking_weights
@@ -49,54 +48,25 @@ class UnsupportedTaskError(UfoError, NotImplementedError):
     """A task this agent has no latent for (TeCH: reward prompting)."""
 
 
-def _cat(obs: Obs, keys: list[str]) -> Tensor:
-    return torch.cat([obs[k] for k in keys], dim=-1)
-
-
-def _frozen_copy(module: nn.Module) -> nn.Module:
-    target = copy.deepcopy(module)
-    target.requires_grad_(False)
-    return target
-
-
 class TeCHNetworks(nn.Module):
     """Every network of the agent, with target copies, the normalizer, the aux reward scaler and log λ, in one
     module (one state dict, one export source)."""
 
     def __init__(self, cfg: TeCHConfig, obs_dims: dict[str, int], action_dim: int, *, disc: bool, aux: bool):
         super().__init__()
-        width = lambda keys: sum(obs_dims[k] for k in keys)  # noqa: E731
-        keys = {*cfg.goal_encoder.keys, *cfg.actor.keys, *cfg.critic.keys}
-        if disc:
-            keys |= set(cfg.discriminator.keys)
-        if aux:
-            keys |= set(cfg.aux_critic.keys)
-        missing = sorted(keys - set(obs_dims))
-        if missing:
-            raise ValueError(f"TeCH networks read observation keys {missing}, which the environment does not "
-                             f"provide (it has {sorted(obs_dims)}): fix the agent's *.keys settings")
-        self.normalizer = ObsNormalizer({k: obs_dims[k] for k in sorted(keys)}, cfg.normalizer_momentum)
-
-        def ensemble(c) -> ResidualEnsemble:
-            return ResidualEnsemble(width(c.keys), cfg.z_dim, action_dim, 1, hidden=c.hidden, depth=c.depth,
-                                    embed_depth=c.embed_depth, ensemble=c.ensemble)
-
-        self.goal_encoder = LatentEncoder(width(cfg.goal_encoder.keys), cfg.z_dim, hidden=cfg.goal_encoder.hidden,
-                                          hidden_layers=cfg.goal_encoder.hidden_layers,
-                                          norm=cfg.latent_geometry == "sphere")
+        keys = [*cfg.goal_encoder.keys, *cfg.actor.keys, *cfg.critic.keys]
+        keys += cfg.discriminator.keys if disc else []
+        keys += cfg.aux_critic.keys if aux else []
+        self.normalizer = ObsNormalizer(check_keys("TeCH", keys, obs_dims), cfg.normalizer_momentum)
+        self.goal_encoder = build_encoder(cfg.goal_encoder, obs_dims, cfg.z_dim, norm=cfg.latent_geometry == "sphere")
         self.log_lambda = nn.Parameter(torch.tensor(math.log(cfg.dual_lam_init)))
-        self.actor = ResidualActor(width(cfg.actor.keys), cfg.z_dim, action_dim, hidden=cfg.actor.hidden,
-                                   depth=cfg.actor.depth, embed_depth=cfg.actor.embed_depth)
-        self.critic = ensemble(cfg.critic)
-        self.target_critic = _frozen_copy(self.critic)
+        self.actor = build_actor(cfg.actor, obs_dims, cfg.z_dim, action_dim)
+        self.critic = Critic(cfg.critic, obs_dims, cfg.z_dim, action_dim)
         if disc:
-            self.discriminator = Discriminator(width(cfg.discriminator.keys), cfg.z_dim,
-                                               hidden=cfg.discriminator.hidden,
-                                               hidden_layers=cfg.discriminator.hidden_layers)
+            self.discriminator = build_discriminator(cfg.discriminator, obs_dims, cfg.z_dim)
         if aux:
-            self.aux_critic = ensemble(cfg.aux_critic)
-            self.target_aux_critic = _frozen_copy(self.aux_critic)
-            self.aux_scaler = RewardScaler(cfg.aux_reward_tau)
+            self.aux_critic = AuxiliaryCritic(cfg.aux_critic, obs_dims, cfg.z_dim, action_dim,
+                                              scaling=cfg.aux_reward_scaling, reward_tau=cfg.aux_reward_tau)
 
 
 class TeCHAgent:
@@ -117,22 +87,17 @@ class TeCHAgent:
                              "agent.disc_reward_coef=0, agent.expert_asm_ratio=0 and "
                              "agent.rollout_expert_trajectories=false to train without it")
         if self.aux:
-            unknown = sorted(set(cfg.aux_reward_scaling) - set(ctx.aux_names))
-            if unknown:
-                raise ValueError(f"agent.aux_reward_scaling names {unknown}, which the environment does not report "
-                                 f"(it has {list(ctx.aux_names)})")
+            check_aux_scaling(cfg.aux_reward_scaling, ctx.aux_names)
         self.nets = TeCHNetworks(cfg, ctx.obs_dims, ctx.action_dim, disc=self.disc, aux=self.aux).to(self.device)
         n = self.nets
-        adam = torch.optim.Adam
-        self.optimizers: dict[str, torch.optim.Optimizer] = {
-            "goal_encoder": adam(n.goal_encoder.parameters(), lr=cfg.lr_goal_encoder),
-            "dual": adam([n.log_lambda], lr=cfg.lr_dual),
-            "actor": adam(n.actor.parameters(), lr=cfg.lr_actor),
-            "critic": adam(n.critic.parameters(), lr=cfg.lr_critic)}
+        groups = {"goal_encoder": (n.goal_encoder.parameters(), cfg.lr_goal_encoder),
+                  "dual": ([n.log_lambda], cfg.lr_dual), "actor": (n.actor.parameters(), cfg.lr_actor),
+                  "critic": (n.critic.online.parameters(), cfg.lr_critic)}
         if self.disc:
-            self.optimizers["discriminator"] = adam(n.discriminator.parameters(), lr=cfg.lr_discriminator)
+            groups["discriminator"] = (n.discriminator.parameters(), cfg.lr_discriminator)
         if self.aux:
-            self.optimizers["aux_critic"] = adam(n.aux_critic.parameters(), lr=cfg.lr_aux_critic)
+            groups["aux_critic"] = (n.aux_critic.online.parameters(), cfg.lr_aux_critic)
+        self.optimizers = Optimizers(groups, clip_grad_norm=cfg.clip_grad_norm)
         self.generator = torch.Generator(device=self.device).manual_seed(ctx.seed + 10)
         self.z_buffer = ZBuffer(cfg.z_buffer_size, cfg.z_dim, self.device)
         self.obs_keys = sorted(n.normalizer.norms.keys())
@@ -150,7 +115,7 @@ class TeCHAgent:
 
     def _phi(self, normalized: Obs) -> Tensor:
         """φ of normalised observations (projected in the sphere geometry by the encoder itself)."""
-        return self.nets.goal_encoder(_cat(normalized, self.phi_keys))
+        return self.nets.goal_encoder(concat(normalized, self.phi_keys))
 
     def _tracking(self, phi: Tensor) -> Tensor:
         """Tracking latents of φ sequences (..., T, d): the discounted look-ahead window, projected if sphere."""
@@ -158,15 +123,13 @@ class TeCHAgent:
 
     def _expert_latents(self, expert_next: Obs) -> Tensor:
         """(W·seq, d) window-major expert next states → project(mean φ over each window), repeated per step."""
-        seq = self.cfg.seq_length
-        phi = self._phi(expert_next)
-        z = self._project(phi.view(-1, seq, phi.shape[-1]).mean(1))
-        return z.repeat_interleave(seq, dim=0)
+        return window_latents(self._phi(expert_next), self.cfg.seq_length,
+                              project=self.cfg.latent_geometry == "sphere")
 
     # ------------------------------------------------------------------ acting
     def act(self, obs: Obs, z: Tensor, *, deterministic: bool = True) -> Tensor:
         with torch.no_grad():
-            mean = self.nets.actor(_cat(self.nets.normalizer(obs), self.cfg.actor.keys), z)
+            mean = self.nets.actor(concat(self.nets.normalizer(obs), self.cfg.actor.keys), z)
             return mean if deterministic else sample_action(mean, self.cfg.actor_std, None, self.generator)
 
     def rollout_latents(self, obs: Obs, episode_step: Tensor) -> Tensor:
@@ -223,36 +186,32 @@ class TeCHAgent:
             reward = cfg.progress_reward_scale * progress_reward(z, phi_s, phi_next)
             metrics["progress_reward"] = reward.mean()
             if self.disc:
-                disc_reward = n.discriminator.reward(_cat(obs, cfg.discriminator.keys), z)[:, 0]
+                disc_reward = n.discriminator.reward(concat(obs, cfg.discriminator.keys), z)[:, 0]
                 reward = reward + cfg.disc_reward_coef * disc_reward
                 metrics["disc_reward"] = disc_reward.mean()
         if self.disc:
-            loss, m = discriminator_loss(n.discriminator, _cat(expert_obs, cfg.discriminator.keys), expert_z,
-                                         _cat(obs, cfg.discriminator.keys), z, gp_coef=cfg.grad_penalty, generator=g)
-            self._step(["discriminator"], loss)
+            loss, m = discriminator_loss(n.discriminator, concat(expert_obs, cfg.discriminator.keys), expert_z,
+                                         concat(obs, cfg.discriminator.keys), z, gp_coef=cfg.grad_penalty, generator=g)
+            self.optimizers.step(["discriminator"], loss)
             metrics |= m
 
         with torch.no_grad():
-            next_action = sample_action(n.actor(_cat(next_obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
-        loss, q = critic_td_loss(n.critic, n.target_critic, obs=_cat(obs, cfg.critic.keys), action=action, z=z,
-                                 next_obs=_cat(next_obs, cfg.critic.keys), next_action=next_action, reward=reward,
-                                 discount=discount, pessimism=cfg.critic_pessimism)
-        self._step(["critic"], loss)
+            next_action = sample_action(n.actor(concat(next_obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
+        loss, q = n.critic.loss(obs=obs, action=action, z=z, next_obs=next_obs, next_action=next_action,
+                                reward=reward, discount=discount, pessimism=cfg.critic_pessimism)
+        self.optimizers.step(["critic"], loss)
         metrics |= {"critic_loss": loss.detach(), "critic_q": q, "reward": reward.mean()}
         if self.aux:
-            aux = {k[4:]: v for k, v in batch.items() if k.startswith("aux/")}
-            aux_reward = n.aux_scaler(weighted_aux_reward(aux, cfg.aux_reward_scaling))
-            loss, q = critic_td_loss(n.aux_critic, n.target_aux_critic, obs=_cat(obs, cfg.aux_critic.keys),
-                                     action=action, z=z, next_obs=_cat(next_obs, cfg.aux_critic.keys),
-                                     next_action=next_action, reward=aux_reward, discount=discount,
-                                     pessimism=cfg.aux_critic_pessimism)
-            self._step(["aux_critic"], loss)
+            aux_reward = n.aux_critic.reward(batch)
+            loss, q = n.aux_critic.loss(obs=obs, action=action, z=z, next_obs=next_obs, next_action=next_action,
+                                        reward=aux_reward, discount=discount, pessimism=cfg.aux_critic_pessimism)
+            self.optimizers.step(["aux_critic"], loss)
             metrics |= {"aux_critic_loss": loss.detach(), "aux_critic_q": q, "aux_reward": aux_reward.mean()}
         metrics |= self._update_actor(obs, z)
 
-        soft_update(n.target_critic, n.critic, cfg.critic_target_tau)
+        n.critic.update_target(cfg.critic_target_tau)
         if self.aux:
-            soft_update(n.target_aux_critic, n.aux_critic, cfg.critic_target_tau)
+            n.aux_critic.update_target(cfg.critic_target_tau)
         return metrics
 
     def _update_te(self, obs: Obs, next_obs: Obs, goals: Obs | None) -> dict[str, Tensor]:
@@ -265,37 +224,26 @@ class TeCHAgent:
         j, c, d = te_objective(phi_x, phi_y, phi_g, lam, scale=cfg.te_scale, beta=cfg.te_beta,
                                geometry=cfg.latent_geometry, slack=cfg.dual_slack)
         if cfg.dual_reg:
-            self._step(["goal_encoder", "dual"], -j + dual_loss(n.log_lambda, c))
+            self.optimizers.step(["goal_encoder", "dual"], -j + dual_loss(n.log_lambda, c))
         else:
-            self._step(["goal_encoder"], -j)
+            self.optimizers.step(["goal_encoder"], -j)
         step = (phi_y - phi_x).detach().norm(dim=-1)
         return {"te_loss": -j.detach(), "te_distance": d.detach().mean(), "te_slack": c.detach().mean(),
                 "te_step": step.mean(), "dual_lambda": lam.detach(), "phi_norm": phi_x.detach().norm(dim=-1).mean()}
 
     def _update_actor(self, obs: Obs, z: Tensor) -> dict[str, Tensor]:
         cfg, n, g = self.cfg, self.nets, self.generator
-        action = sample_action(n.actor(_cat(obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
-        q = pessimistic(n.critic(_cat(obs, cfg.critic.keys), z, action)[..., 0], cfg.actor_pessimism)
+        action = sample_action(n.actor(concat(obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
+        q = n.critic.value(obs, z, action, cfg.actor_pessimism)
         loss = -q.mean()
         metrics = {"q": q.mean().detach()}
         if self.aux:
             scale = q.abs().mean().detach() if cfg.scale_reg else 1.0
-            q_aux = pessimistic(n.aux_critic(_cat(obs, cfg.aux_critic.keys), z, action)[..., 0], cfg.actor_pessimism)
+            q_aux = n.aux_critic.value(obs, z, action, cfg.actor_pessimism)
             loss = loss - cfg.reg_coeff_aux * scale * q_aux.mean()
             metrics["q_aux"] = q_aux.mean().detach()
-        self._step(["actor"], loss)
+        self.optimizers.step(["actor"], loss)
         return metrics | {"actor_loss": loss.detach()}
-
-    def _step(self, names: list[str], loss: Tensor) -> None:
-        opts = [self.optimizers[k] for k in names]
-        for opt in opts:
-            opt.zero_grad(set_to_none=True)
-        loss.backward()
-        for opt in opts:
-            if self.cfg.clip_grad_norm > 0:
-                params = [p for group in opt.param_groups for p in group["params"]]
-                torch.nn.utils.clip_grad_norm_(params, self.cfg.clip_grad_norm)
-            opt.step()
 
     # ------------------------------------------------------------------ inference
     def infer_z(self, task: str, data: Any) -> Tensor:
@@ -318,14 +266,13 @@ class TeCHAgent:
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
         return {"nets": self.nets.state_dict(),
-                "optimizers": {k: o.state_dict() for k, o in self.optimizers.items()},
+                "optimizers": self.optimizers.state_dict(),
                 "generator": self.generator.get_state(), "z_buffer": self.z_buffer.state_dict(),
                 "rollout": self.rollout.state_dict(), "rl_started": self.rl_started}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.nets.load_state_dict(state["nets"])
-        for k, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][k])
+        self.optimizers.load_state_dict(state["optimizers"])
         self.generator.set_state(state["generator"].cpu())
         self.z_buffer.load_state_dict(state["z_buffer"])
         self.rollout.load_state_dict(state["rollout"])

@@ -51,56 +51,24 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from ufo_core.config import StrictModel
-
-CRITIC_KEYS = ["state", "privileged_state", "last_action", "history_actor"]
-ACTOR_KEYS = ["state", "last_action", "history_actor"]
-ENCODER_KEYS = ["state", "privileged_state"]
-
-#: c_k of Σ c_k·aux_k, the reference's weights (the same as FB's; aux terms are positive magnitudes).
-PAPER_AUX_SCALING = {"action_rate": -0.1, "feet_ori": -0.4, "ankle_roll": -4.0, "limits_dof_pos": -10.0,
-                     "slippage": -2.0, "undesired_contact": -1.0, "torques": 0.0, "limits_torque": 0.0}
-
-
-class Ensemble(StrictModel):
-    """A residual critic ensemble: `embed_depth` is the depth of each input embedding (6 in the reference,
-    whose residual map ignores its configured embedding depth)."""
-
-    hidden: int = Field(2048, ge=2)
-    depth: int = Field(6, ge=0)
-    embed_depth: int = Field(6, ge=2)
-    ensemble: int = Field(2, ge=1)
-    keys: list[str] = CRITIC_KEYS
-
-
-class Actor(StrictModel):
-    hidden: int = Field(2048, ge=2)
-    depth: int = Field(6, ge=0)
-    embed_depth: int = Field(2, ge=2)
-    keys: list[str] = ACTOR_KEYS
-
-
-class Encoder(StrictModel):
-    """φ, the goal encoder (B's architecture); projected onto the √z_dim sphere when the geometry is "sphere"."""
-
-    hidden: int = Field(256, ge=1)
-    hidden_layers: int = Field(1, ge=1)
-    keys: list[str] = ENCODER_KEYS
-
-
-class DiscriminatorNet(StrictModel):
-    hidden: int = Field(1024, ge=1)
-    hidden_layers: int = Field(3, ge=1)
-    keys: list[str] = ENCODER_KEYS
+from ufo_core.nn.config import (
+    REFERENCE_AUX_SCALING,
+    ActorConfig,
+    DiscriminatorConfig,
+    EncoderConfig,
+    EnsembleConfig,
+    small_networks,
+)
 
 
 class TeCHConfig(StrictModel):
     z_dim: int = Field(256, ge=2)
     latent_geometry: Literal["sphere", "free"] = "sphere"
-    goal_encoder: Encoder = Encoder()
-    actor: Actor = Actor()
-    critic: Ensemble = Ensemble()
-    aux_critic: Ensemble = Ensemble()
-    discriminator: DiscriminatorNet = DiscriminatorNet()
+    goal_encoder: EncoderConfig = EncoderConfig()  # φ; projected onto the √z_dim sphere in the sphere geometry
+    actor: ActorConfig = ActorConfig()
+    critic: EnsembleConfig = EnsembleConfig()
+    aux_critic: EnsembleConfig = EnsembleConfig()
+    discriminator: DiscriminatorConfig = DiscriminatorConfig()
     normalizer_momentum: float = Field(0.01, gt=0, le=1)
 
     batch_size: int = Field(1024, ge=2)
@@ -130,7 +98,7 @@ class TeCHConfig(StrictModel):
     grad_penalty: float = Field(10.0, ge=0)
     reg_coeff_aux: float = Field(0.01, ge=0)  # λ_aux of the aux critic in the actor loss; 0 turns it off
     scale_reg: bool = True  # multiply λ_aux by |pess(Q)|
-    aux_reward_scaling: dict[str, float] = PAPER_AUX_SCALING
+    aux_reward_scaling: dict[str, float] = REFERENCE_AUX_SCALING
     aux_reward_tau: float = Field(0.99, gt=0, lt=1)
     critic_target_tau: float = Field(0.005, gt=0, le=1)  # critic and aux critic targets
     actor_pessimism: float = Field(0.5, ge=0)
@@ -164,12 +132,6 @@ class TeCHConfig(StrictModel):
         return self
 
 
-def _networks(hidden: int, depth: int, embed_depth: int, phi_hidden: int, d_hidden: int, d_layers: int) -> dict:
-    ens = {"hidden": hidden, "depth": depth, "embed_depth": embed_depth}
-    return {"critic": ens, "aux_critic": ens, "actor": {"hidden": hidden, "depth": depth, "embed_depth": 2},
-            "goal_encoder": {"hidden": phi_hidden}, "discriminator": {"hidden": d_hidden, "hidden_layers": d_layers}}
-
-
 #: Each preset is a partial run config: the agent's section and the trainer schedule it was tuned with.
 PRESETS: dict[str, dict[str, Any]] = {
     # The reference's numbers (dossier 2.5, 1.4), one GPU with 1024 worlds: 128 updates per 1024 transitions.
@@ -186,7 +148,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     # and learning rates raised for a run of ~600 updates. A quarter of the paper's update-to-data ratio (8 per
     # 256 transitions, vs 32): an RL update at this size took ≈ 0.3 s on a busy CPU core, so the paper's ratio
     # would make the 20k-step run ≈ 15 minutes. A 1024-step seed phase, so that a 2048-step smoke run trains.
-    "tiny": {"agent": {**_networks(256, 2, 2, 128, 256, 2), "z_dim": 32, "batch_size": 256,
+    "tiny": {"agent": {**small_networks(256, 2, 128, 256, 2, ensembles=("critic", "aux_critic"),
+                                        encoder="goal_encoder"), "z_dim": 32, "batch_size": 256,
                        "te_pretrain_env_steps": 4_096, "rollout_expert_length": 100, "z_buffer_size": 1024,
                        "lr_goal_encoder": 1e-4, "lr_actor": 3e-4, "lr_critic": 3e-4, "lr_aux_critic": 3e-4,
                        "lr_discriminator": 1e-4, "lr_dual": 1e-3},

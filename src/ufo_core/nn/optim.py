@@ -1,0 +1,33 @@
+"""Named Adam optimizers of an agent, stepped together on one loss (e.g. F and B on the FB loss)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import torch
+from torch import Tensor, nn
+
+
+class Optimizers:
+    def __init__(self, groups: dict[str, tuple[Iterable[nn.Parameter], float]], *, clip_grad_norm: float = 0.0):
+        """`groups`: name → (parameters, learning rate); `clip_grad_norm` > 0 clips each group's gradient."""
+        self.optimizers = {name: torch.optim.Adam(list(params), lr=lr) for name, (params, lr) in groups.items()}
+        self.clip_grad_norm = clip_grad_norm
+
+    def step(self, names: list[str], loss: Tensor) -> None:
+        opts = [self.optimizers[k] for k in names]
+        for opt in opts:
+            opt.zero_grad(set_to_none=True)
+        loss.backward()
+        for opt in opts:
+            if self.clip_grad_norm > 0:
+                params = [p for group in opt.param_groups for p in group["params"]]
+                torch.nn.utils.clip_grad_norm_(params, self.clip_grad_norm)
+            opt.step()
+
+    def state_dict(self) -> dict:
+        return {k: o.state_dict() for k, o in self.optimizers.items()}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k, o in self.optimizers.items():
+            o.load_state_dict(state[k])
