@@ -11,7 +11,7 @@ import copy
 from collections.abc import Iterable, Mapping
 
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 from torch import Tensor, nn
 
 from ufo_core.config import StrictModel
@@ -113,3 +113,54 @@ def build_encoder(cfg: EncoderConfig, obs_dims: Mapping[str, int], z_dim: int, *
 
 def build_discriminator(cfg: DiscriminatorConfig, obs_dims: Mapping[str, int], z_dim: int) -> Discriminator:
     return Discriminator(_width(cfg.keys, obs_dims), z_dim, hidden=cfg.hidden, hidden_layers=cfg.hidden_layers)
+
+
+class LatentAgentConfig(StrictModel):
+    """What every z-conditioned actor-critic agent here shares (FB-CPR, TeCH): its actor, critics and
+    discriminator, the batch and discount, the z mixture and relabeling, the rollout latent schedule and the
+    auxiliary critic. Defaults are the reference's FB values; an algorithm's config subclasses this and
+    re-declares the fields whose reference default differs."""
+
+    z_dim: int = Field(256, ge=2)
+    actor: ActorConfig = ActorConfig()
+    critic: EnsembleConfig = EnsembleConfig()
+    aux_critic: EnsembleConfig = EnsembleConfig()
+    discriminator: DiscriminatorConfig = DiscriminatorConfig()
+    normalizer_momentum: float = Field(0.01, gt=0, le=1)
+
+    batch_size: int = Field(1024, ge=2)
+    discount: float = Field(0.98, gt=0, lt=1)
+    clip_grad_norm: float = Field(0.0, ge=0)  # 0: off
+    critic_target_tau: float = Field(0.005, gt=0, le=1)  # critic and aux critic targets
+    actor_pessimism: float = Field(0.5, ge=0)
+    critic_pessimism: float = Field(0.5, ge=0)
+    aux_critic_pessimism: float = Field(0.5, ge=0)
+    actor_std: float = Field(0.05, ge=0)  # fixed exploration noise of rollouts and TD targets
+    stddev_clip: float = Field(0.3, ge=0)  # noise clip of TD-target and actor-loss actions
+
+    train_goal_ratio: float = Field(0.2, ge=0, le=1)
+    expert_asm_ratio: float = Field(0.6, ge=0, le=1)
+    relabel_ratio: float = Field(0.8, ge=0, le=1)
+    seq_length: int = Field(8, ge=1)  # window of encodings averaged into an expert latent
+
+    use_mix_rollout: bool = True
+    update_z_every_step: int = Field(100, ge=1)
+    z_buffer_size: int = Field(8192, ge=1)
+    rollout_expert_trajectories: bool = True
+    rollout_expert_length: int = Field(250, ge=1)
+    rollout_expert_fraction: float = Field(0.5, ge=0, le=1)
+
+    grad_penalty: float = Field(10.0, ge=0)  # discriminator gradient penalty
+    reg_coeff_aux: float = Field(0.02, ge=0)  # λ_aux of the aux critic in the actor loss; 0 turns it off
+    scale_reg: bool = True  # multiply actor regularisers by the mean |Q| of the main objective
+    aux_reward_scaling: dict[str, float] = REFERENCE_AUX_SCALING
+    aux_reward_tau: float = Field(0.99, gt=0, lt=1)
+
+    @model_validator(mode="after")
+    def _windows_and_ratios(self) -> LatentAgentConfig:
+        if self.batch_size % self.seq_length:
+            raise ValueError(f"batch_size ({self.batch_size}) must be a multiple of seq_length ({self.seq_length}): "
+                             "expert batches are whole windows")
+        if self.train_goal_ratio + self.expert_asm_ratio > 1:
+            raise ValueError("train_goal_ratio + expert_asm_ratio must be ≤ 1 (the rest are random latents)")
+        return self

@@ -48,38 +48,21 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field
 
-from ufo_core.config import StrictModel
-from ufo_core.nn.config import (
-    REFERENCE_AUX_SCALING,
-    ActorConfig,
-    DiscriminatorConfig,
-    EncoderConfig,
-    EnsembleConfig,
-    small_networks,
-)
+from ufo_core.nn.config import EncoderConfig, LatentAgentConfig, small_networks
 
 
-class TeCHConfig(StrictModel):
-    z_dim: int = Field(256, ge=2)
+class TeCHConfig(LatentAgentConfig):
     latent_geometry: Literal["sphere", "free"] = "sphere"
     goal_encoder: EncoderConfig = EncoderConfig()  # φ; projected onto the √z_dim sphere in the sphere geometry
-    actor: ActorConfig = ActorConfig()
-    critic: EnsembleConfig = EnsembleConfig()
-    aux_critic: EnsembleConfig = EnsembleConfig()
-    discriminator: DiscriminatorConfig = DiscriminatorConfig()
-    normalizer_momentum: float = Field(0.01, gt=0, le=1)
 
-    batch_size: int = Field(1024, ge=2)
-    discount: float = Field(0.98, gt=0, lt=1)
     lr_goal_encoder: float = Field(8e-7, gt=0)
     lr_actor: float = Field(5e-5, gt=0)
     lr_critic: float = Field(5e-5, gt=0)
     lr_aux_critic: float = Field(2e-5, gt=0)
     lr_discriminator: float = Field(2e-6, gt=0)
     lr_dual: float = Field(4e-5, gt=0)
-    clip_grad_norm: float = Field(0.0, ge=0)  # 0: off
 
     # temporal-distance (TE) representation
     pseudo_goals: Literal["in_batch", "future"] = "in_batch"
@@ -95,41 +78,14 @@ class TeCHConfig(StrictModel):
     # critics and actor
     progress_reward_scale: float = Field(1.0, gt=0)  # r = scale·(||z − φ(s)|| − ||z − φ(s')||) + coef·logit D
     disc_reward_coef: float = Field(0.5, ge=0)  # 0 turns the discriminator off
-    grad_penalty: float = Field(10.0, ge=0)
     reg_coeff_aux: float = Field(0.01, ge=0)  # λ_aux of the aux critic in the actor loss; 0 turns it off
-    scale_reg: bool = True  # multiply λ_aux by |pess(Q)|
-    aux_reward_scaling: dict[str, float] = REFERENCE_AUX_SCALING
-    aux_reward_tau: float = Field(0.99, gt=0, lt=1)
-    critic_target_tau: float = Field(0.005, gt=0, le=1)  # critic and aux critic targets
-    actor_pessimism: float = Field(0.5, ge=0)
-    critic_pessimism: float = Field(0.5, ge=0)
-    aux_critic_pessimism: float = Field(0.5, ge=0)
-    actor_std: float = Field(0.05, ge=0)
-    stddev_clip: float = Field(0.3, ge=0)
 
     # latents
-    train_goal_ratio: float = Field(0.2, ge=0, le=1)
-    expert_asm_ratio: float = Field(0.6, ge=0, le=1)
     relabel_ratio: float = Field(0.4, ge=0, le=1)
-    seq_length: int = Field(8, ge=1)  # window of φ encodings averaged into an expert latent
     tracking_horizon: int = Field(7, ge=0)  # H: tracking latents look at frames t .. t+H
     tracking_discount: float = Field(1.0, gt=0, le=1)  # γ_w of the tracking weights
 
-    use_mix_rollout: bool = True
     update_z_every_step: int = Field(10, ge=1)
-    z_buffer_size: int = Field(8192, ge=1)
-    rollout_expert_trajectories: bool = True
-    rollout_expert_length: int = Field(250, ge=1)
-    rollout_expert_fraction: float = Field(0.5, ge=0, le=1)
-
-    @model_validator(mode="after")
-    def _checks(self) -> TeCHConfig:
-        if self.batch_size % self.seq_length:
-            raise ValueError(f"batch_size ({self.batch_size}) must be a multiple of seq_length ({self.seq_length}): "
-                             "expert batches are whole windows")
-        if self.train_goal_ratio + self.expert_asm_ratio > 1:
-            raise ValueError("train_goal_ratio + expert_asm_ratio must be ≤ 1 (the rest are random latents)")
-        return self
 
 
 #: Each preset is a partial run config: the agent's section and the trainer schedule it was tuned with.
