@@ -59,9 +59,11 @@ def train(
             "" if exact else " [yellow]without the replay buffer (train.checkpoint_buffer was off): the resumed "
                              "run refills replay and is not identical to an uninterrupted one[/]"))
 
+    headline = getattr(agent_cls, "headline_metrics", ())
+
     def show(row: dict[str, float]) -> None:
-        losses = "  ".join(f"{k.split('/', 1)[1]} {v:.3g}" for k, v in row.items()
-                           if k in ("train/fb_loss", "train/actor_loss", "train/disc_loss", "train/critic_loss"))
+        keys = [f"train/{k}" for k in headline if f"train/{k}" in row] or [k for k in row if k.startswith("train/")][:4]
+        losses = "  ".join(f"{k.split('/', 1)[1]} {row[k]:.3g}" for k in keys)
         console.print(f"{int(row[STEP]):>10,} steps  {row['time/env_steps_per_s']:8.0f} steps/s  "
                       f"{int(row['updates']):>7,} updates  {losses}", highlight=False)
 

@@ -68,6 +68,8 @@ class FBNetworks(nn.Module):
 class FBAgent:
     name: ClassVar[str] = "fb"
     Config: ClassVar[type[FBConfig]] = FBConfig
+    #: what `ufo train` prints per row (the CSV has everything)
+    headline_metrics: ClassVar[tuple[str, ...]] = ("fb_loss", "ortho_loss", "disc_loss", "critic_loss", "actor_loss")
 
     @classmethod
     def presets(cls) -> dict[str, dict[str, Any]]:

@@ -72,6 +72,8 @@ class TeCHNetworks(nn.Module):
 class TeCHAgent:
     name: ClassVar[str] = "tech"
     Config: ClassVar[type[TeCHConfig]] = TeCHConfig
+    #: what `ufo train` prints per row (the CSV has everything)
+    headline_metrics: ClassVar[tuple[str, ...]] = ("te_loss", "dual_lambda", "critic_loss", "actor_loss")
 
     @classmethod
     def presets(cls) -> dict[str, dict[str, Any]]:
