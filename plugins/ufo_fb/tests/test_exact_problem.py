@@ -6,12 +6,13 @@ The grid is small enough to solve exactly in numpy: optimal values by value iter
 policy and its successor measure by one linear solve. From that:
 
 * zero-shot reward inference: z = infer_z("reward", (sampled states, their rewards)), then the actor's greedy
-  policy π_z, evaluated exactly, returns ≥ 90 % of the optimum on every single-goal reward;
+  policy π_z, evaluated exactly, returns on average ≥ 90 % of the optimum over the 36 single-goal rewards;
 * rewards never used as training latents (two goals of different worth, dense random rewards) still end well
   above a random policy, though below 90 % (see that test);
 * F(s, a, z)ᵀB(s')·ρ(s') approximates the exact successor measure M^{π_z}(s, a, s') of π_z.
 
-Each check is also run on the same agent before training and must fail there, so none is trivially met.
+Each check is also run on an untrained agent of the same initialisation and must fail there, so none is
+trivially met.
 
 The MDP. Cells s = 6·row + col, observed one-hot (36 wide; the agent's running normalizer rescales it).
 Five moves (stay, up, down, left, right); a move into a wall stays put. Actions are continuous,
@@ -22,12 +23,14 @@ uniformly random moves; half the stored actions are near-one-hot (±0.8 plus noi
 so that F sees the whole action box the actor can reach and cannot be exploited between one-hot corners.
 
 Scale: 1200 updates of F (256 wide), actor and B (128 wide), batch 256, d = 64 ≥ 36 states, so the
-representation can be exact. About a minute on 2 CPU cores. Four seeds gave goal ratios 0.95–0.98,
-measure correlations 0.57–0.60 and composite-reward ratios 0.76–0.90 (two goals) and 0.36–0.56 (dense).
+representation can be exact; one thread, about a minute of CPU. Eight seeds gave goal ratios 0.94–1.00 (this
+one 0.94), measure correlations 0.58–0.63, composite-reward ratios 0.67–0.93 (two goals) and 0.32–0.46
+(dense, normalised); the untrained agent ≈ 0 on all.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +39,7 @@ import torch
 from ufo_fb.agent import FBAgent
 from ufo_fb.config import FBConfig
 
+from ufo_core.nn import project_z
 from ufo_core.protocols import AgentContext
 from ufo_core.train.replay import ReplayBuffer
 
@@ -76,9 +80,10 @@ def _config() -> FBConfig:
         "backward": {"hidden": 128, "hidden_layers": 1, "keys": ["state"]},
         "actor": {"hidden": 128, "depth": 1, "embed_depth": 2, "keys": ["state"]},
         "batch_size": 256, "discount": GAMMA, "normalizer_momentum": 0.01,
-        "lr_f": 3e-3, "lr_b": 1e-3, "lr_actor": 3e-3, "fb_target_tau": 0.05, "ortho_coef": 1.0,
-        # wide TD-target / actor-loss noise: keeps the actor off ambiguous corners (two coordinates at +1);
-        # the clip (0.9 < half the ±1 gap) never flips the move of a saturated action
+        "lr_f": 3e-3, "lr_b": 1e-3, "lr_actor": 1e-3, "fb_target_tau": 0.05, "ortho_coef": 1.0,
+        # wide TD-target / actor-loss noise (0.5 beat 0.2 and 0.3 in tuning): the actor is scored on a
+        # neighbourhood of its action, which discourages near-ties between moves; the clip (0.9 < half the
+        # ±1 gap) never flips the move of a saturated action
         "actor_std": 0.5, "stddev_clip": 0.9,
         # each sample's z is freshly mixed: half B(s') of a shuffled next state, half uniform on the sphere
         "train_goal_ratio": 0.5, "relabel_ratio": 1.0, "seq_length": 1,
@@ -124,16 +129,24 @@ class Setup:
 
 
 @pytest.fixture(scope="module")
-def setup() -> Setup:
-    replay, cells = _collect()
-    agent = _new_agent()
-    for _ in range(UPDATES):
-        agent.update(replay)
-    batch = replay.sample(INFERENCE_SAMPLES, generator=torch.Generator().manual_seed(SEED + 2),
-                          next_keys=("obs/state",))
-    samples = batch["next/obs/state"]
-    rho = np.bincount(cells[1:].ravel(), minlength=S) / cells[1:].size  # successors of every stored row
-    return Setup(agent, _new_agent(), samples, samples.argmax(-1).numpy(), rho)
+def setup() -> Iterator[Setup]:
+    # One thread for this module: with networks this small it is the fastest setting (more threads only add
+    # synchronisation, and oversubscribed cores make it many times slower), and the trained agent then does
+    # not depend on the machine's core count.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        replay, cells = _collect()
+        agent = _new_agent()
+        for _ in range(UPDATES):
+            agent.update(replay)
+        batch = replay.sample(INFERENCE_SAMPLES, generator=torch.Generator().manual_seed(SEED + 2),
+                              next_keys=("obs/state",))
+        samples = batch["next/obs/state"]
+        rho = np.bincount(cells[1:].ravel(), minlength=S) / cells[1:].size  # successors of every stored row
+        yield Setup(agent, _new_agent(), samples, samples.argmax(-1).numpy(), rho)
+    finally:
+        torch.set_num_threads(threads)
 
 
 # ---------------------------------------------------------------------------------------- exact solutions
@@ -229,7 +242,7 @@ def test_exact_solutions_are_right():
 
 def test_zero_shot_goal_rewards_reach_90_percent_of_optimal(setup: Setup):
     """Every cell as a goal, r(s) = 1[s = g]: z inferred from reward samples, π_z evaluated exactly, mean return
-    ratio ≥ 0.9. A random policy and the untrained agent's π_z score below 0.1 (both ≈ 0.035)."""
+    ratio ≥ 0.9. A random policy and the untrained agent's π_z score below 0.1 (both ≈ 0.04)."""
     def ratios(agent: FBAgent) -> np.ndarray:
         return np.array([_return_ratio(_greedy(agent, _infer(agent, setup, _goal(g))), _goal(g)) for g in range(S)])
 
@@ -244,10 +257,10 @@ def test_zero_shot_goal_rewards_reach_90_percent_of_optimal(setup: Setup):
 
 def test_composite_rewards_generalise_well_above_random(setup: Setup):
     """Rewards that are no training latent: two goals worth 1 and 0.5 (optimum trades distance against worth),
-    and dense N(0, 1) rewards per cell. These stay below 90 %: F's own greedy choice over the five canonical
-    actions scores ≈ 0.8 normalised on the dense ones, the actor (whose tanh saturates, often at two
-    coordinates near +1) ≈ 0.5; the floors here are well under what four seeds reached and far above the
-    untrained agent (≈ 0)."""
+    and dense N(0, 1) rewards per cell. These stay below 90 %: on the dense ones F's own greedy choice among
+    the five canonical actions scores ≈ 0.8 normalised, the actor (whose tanh saturates, often with two
+    coordinates near +1, so its argmax is a near-tie) ≈ 0.4. The floors sit under the worst of eight seeds
+    (0.67 and 0.32) and far above the untrained agent (≈ 0)."""
     rng = np.random.default_rng(7)
     two_goal = []
     for _ in range(10):
@@ -264,7 +277,7 @@ def test_composite_rewards_generalise_well_above_random(setup: Setup):
     report = (f"two goals (return / optimal): trained {two:.3f}, untrained {two_0:.3f}, random {two_rand:.3f}; "
               f"dense (normalised, random = 0): trained {dns:.3f}, untrained {dns_0:.3f}")
     print(report)
-    assert two >= 0.6 and two_0 < 0.2 and two_rand < 0.1, report
+    assert two >= 0.5 and two_0 < 0.2 and two_rand < 0.1, report
     assert dns >= 0.2 and abs(dns_0) < 0.15, report
 
 
@@ -272,11 +285,12 @@ def test_fb_approximates_the_exact_successor_measure(setup: Setup):
     """For 8 goal latents and 8 random latents z, F(s, a, z)ᵀB(s')ρ(s') against the exact M^{π_z}(s, a, s')
     of the actor's greedy policy, over all 36 × 5 × 36 entries: Pearson correlation, total discounted mass
     (exactly 1/(1−γ) per (s, a)), and for goals the goal column, i.e. the Q-function of that goal's reward.
-    The learned measure gets the transient mass right but underestimates the spike where π_z parks
-    (≈ 2.5 of ≈ 7 at the goal after 1200 updates; it keeps rising with training: correlation ≈ 0.78 for goals
-    at 3000), hence the moderate correlation floor. The untrained agent is near 0 on all three."""
+    The learned measure gets the transient mass right but underestimates the spike where π_z parks (≈ 2.3 of
+    ≈ 6.6 at the goal after 1200 updates, 3.0 after 3000, when the goal correlation is 0.77 instead of 0.69),
+    hence the moderate correlation floor. Eight seeds: correlation 0.58–0.63, mass 0.90–0.98, goal column
+    0.82–0.93; the untrained agent is near 0 on all three."""
     gen = torch.Generator().manual_seed(SEED + 3)
-    random_z = np.sqrt(Z_DIM) * torch.nn.functional.normalize(torch.randn(8, Z_DIM, generator=gen), dim=-1)
+    random_z = project_z(torch.randn(8, Z_DIM, generator=gen))  # uniform on the latent sphere
     goals = list(range(0, S, 5))
 
     def measure_stats(agent: FBAgent) -> tuple[float, float, float]:
@@ -295,6 +309,6 @@ def test_fb_approximates_the_exact_successor_measure(setup: Setup):
     report = (f"correlation {corr:.3f} (untrained {corr_0:.3f}), mass / (1/(1−γ)) {mass:.3f} (untrained "
               f"{mass_0:.3f}), goal-column correlation {goal_col:.3f} (untrained {goal_col_0:.3f})")
     print("successor measure:", report)
-    assert corr >= 0.4 and abs(corr_0) < 0.15, report
-    assert 0.75 <= mass <= 1.25 and not 0.75 <= mass_0 <= 1.25, report
+    assert corr >= 0.45 and abs(corr_0) < 0.15, report
+    assert 0.8 <= mass <= 1.2 and not 0.8 <= mass_0 <= 1.2, report
     assert goal_col >= 0.75 and abs(goal_col_0) < 0.3, report
