@@ -130,6 +130,10 @@ class LatentAgentConfig(StrictModel):
 
     batch_size: int = Field(1024, ge=2)
     discount: float = Field(0.98, gt=0, lt=1)
+    lr_actor: float = Field(3e-4, gt=0)
+    lr_critic: float = Field(3e-4, gt=0)
+    lr_aux_critic: float = Field(3e-4, gt=0)
+    lr_discriminator: float = Field(1e-5, gt=0)
     clip_grad_norm: float = Field(0.0, ge=0)  # 0: off
     critic_target_tau: float = Field(0.005, gt=0, le=1)  # critic and aux critic targets
     actor_pessimism: float = Field(0.5, ge=0)

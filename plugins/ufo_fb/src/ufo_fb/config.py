@@ -22,10 +22,6 @@ class FBConfig(LatentAgentConfig):
 
     lr_f: float = Field(3e-4, gt=0)
     lr_b: float = Field(1e-5, gt=0)
-    lr_actor: float = Field(3e-4, gt=0)
-    lr_critic: float = Field(3e-4, gt=0)
-    lr_aux_critic: float = Field(3e-4, gt=0)
-    lr_discriminator: float = Field(1e-5, gt=0)
 
     fb_target_tau: float = Field(0.01, gt=0, le=1)
     ortho_coef: float = Field(100.0, ge=0)

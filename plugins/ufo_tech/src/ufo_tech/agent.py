@@ -24,19 +24,17 @@ from ufo_core.nn import (
     AuxiliaryCritic,
     Critic,
     ObsNormalizer,
-    Optimizers,
     build_actor,
     build_discriminator,
     build_encoder,
-    check_aux_scaling,
     check_keys,
     concat,
     discriminator_loss,
     project_z,
-    sample_action,
 )
 from ufo_core.protocols import AgentContext
-from ufo_core.train.latent import RolloutLatents, ZBuffer, mix_latents, relabel, window_latents
+from ufo_core.train.latent import mix_latents, relabel, window_latents
+from ufo_core.train.latent_agent import LatentActorCritic
 from ufo_core.train.replay import ReplayBuffer
 from ufo_tech.config import PRESETS, TeCHConfig
 from ufo_tech.losses import discounted_window, dual_loss, progress_reward, te_objective, tracking_weights
@@ -69,7 +67,7 @@ class TeCHNetworks(nn.Module):
                                               scaling=cfg.aux_reward_scaling, reward_tau=cfg.aux_reward_tau)
 
 
-class TeCHAgent:
+class TeCHAgent(LatentActorCritic):
     name: ClassVar[str] = "tech"
     Config: ClassVar[type[TeCHConfig]] = TeCHConfig
     #: what `ufo train` prints per row (the CSV has everything)
@@ -80,16 +78,11 @@ class TeCHAgent:
         return PRESETS
 
     def __init__(self, cfg: TeCHConfig, ctx: AgentContext):
-        self.cfg, self.ctx, self.device = cfg, ctx, ctx.device
         self.disc = cfg.disc_reward_coef > 0
-        self.aux = cfg.reg_coeff_aux > 0
         needs_expert = self.disc or cfg.expert_asm_ratio > 0 or cfg.rollout_expert_trajectories
-        if needs_expert and ctx.expert is None:
-            raise ValueError("TeCH with the discriminator, expert latents or expert rollouts needs motion data; set "
-                             "agent.disc_reward_coef=0, agent.expert_asm_ratio=0 and "
-                             "agent.rollout_expert_trajectories=false to train without it")
-        if self.aux:
-            check_aux_scaling(cfg.aux_reward_scaling, ctx.aux_names)
+        super().__init__(cfg, ctx, needs_expert=needs_expert,
+                         expert_off="agent.disc_reward_coef=0, agent.expert_asm_ratio=0 and "
+                                    "agent.rollout_expert_trajectories=false")
         self.nets = TeCHNetworks(cfg, ctx.obs_dims, ctx.action_dim, disc=self.disc, aux=self.aux).to(self.device)
         n = self.nets
         groups = {"goal_encoder": (n.goal_encoder.parameters(), cfg.lr_goal_encoder),
@@ -97,17 +90,9 @@ class TeCHAgent:
                   "critic": (n.critic.online.parameters(), cfg.lr_critic)}
         if self.disc:
             groups["discriminator"] = (n.discriminator.parameters(), cfg.lr_discriminator)
-        if self.aux:
-            groups["aux_critic"] = (n.aux_critic.online.parameters(), cfg.lr_aux_critic)
-        self.optimizers = Optimizers(groups, clip_grad_norm=cfg.clip_grad_norm)
-        self.generator = torch.Generator(device=self.device).manual_seed(ctx.seed + 10)
-        self.z_buffer = ZBuffer(cfg.z_buffer_size, cfg.z_dim, self.device)
-        self.obs_keys = sorted(n.normalizer.norms.keys())
+        self._init_learning(groups)
         self.phi_keys = cfg.goal_encoder.keys
         self.weights = tracking_weights(cfg.tracking_horizon, cfg.tracking_discount, device=self.device)
-        self.rollout = RolloutLatents(cfg.z_dim, update_every=cfg.update_z_every_step,
-                                      use_buffer=cfg.use_mix_rollout, expert_length=cfg.rollout_expert_length,
-                                      expert_fraction=cfg.rollout_expert_fraction, device=self.device)
         self.rl_started = False  # latched once len(replay) reaches te_pretrain_env_steps (checkpointed)
         self._phase = {False: torch.ones((), device=self.device), True: torch.zeros((), device=self.device)}
 
@@ -128,18 +113,8 @@ class TeCHAgent:
         return window_latents(self._phi(expert_next), self.cfg.seq_length,
                               project=self.cfg.latent_geometry == "sphere")
 
-    # ------------------------------------------------------------------ acting
-    def act(self, obs: Obs, z: Tensor, *, deterministic: bool = True) -> Tensor:
-        with torch.no_grad():
-            mean = self.nets.actor(concat(self.nets.normalizer(obs), self.cfg.actor.keys), z)
-            return mean if deterministic else sample_action(mean, self.cfg.actor_std, None, self.generator)
-
-    def rollout_latents(self, obs: Obs, episode_step: Tensor) -> Tensor:
-        expert = self._expert_tracking_latents if self.cfg.rollout_expert_trajectories else None
-        return self.rollout(episode_step, z_buffer=self.z_buffer, generator=self.generator, expert_latents=expert)
-
     def _expert_tracking_latents(self, k: int) -> Tensor:
-        """(k, L, d): the tracking latents (as `infer_z("tracking")`) of k expert windows of L steps."""
+        """The tracking latents (as `infer_z("tracking")`) of k expert windows."""
         cfg = self.cfg
         frames = self.ctx.expert.windows(k, cfg.rollout_expert_length + cfg.tracking_horizon)
         with torch.no_grad():
@@ -155,14 +130,8 @@ class TeCHAgent:
                                  f"capacity ({replay.capacity:,} transitions): pretraining would never end")
             self.rl_started = len(replay) >= cfg.te_pretrain_env_steps
         future = cfg.pseudo_goals == "future"
-        batch = replay.sample(cfg.batch_size, generator=g, next_keys=tuple(f"obs/{k}" for k in self.obs_keys),
-                              future_keys=tuple(f"obs/{k}" for k in self.phi_keys) if future else (),
-                              future_mean=cfg.future_mean)
-        obs = {k: batch[f"obs/{k}"] for k in self.obs_keys}
-        next_obs = {k: batch[f"next/obs/{k}"] for k in self.obs_keys}
-        n.normalizer.update(obs)  # rollout observations only: expert frames would bias the statistics
-        n.normalizer.update(next_obs)
-        obs, next_obs = n.normalizer(obs), n.normalizer(next_obs)
+        batch, obs, next_obs = self._sample(replay, future_keys=self.phi_keys if future else (),
+                                            future_mean=cfg.future_mean)
         goals = n.normalizer({k: batch[f"future/obs/{k}"] for k in self.phi_keys}) if future else None
 
         metrics: dict[str, Tensor] = {"te_only": self._phase[self.rl_started]}  # 1 while TE-only
@@ -176,10 +145,8 @@ class TeCHAgent:
         expert_obs = expert_z = None
         with torch.no_grad():
             if self.disc or cfg.expert_asm_ratio > 0:
-                raw_obs, raw_next = self.ctx.expert.transitions(cfg.batch_size // cfg.seq_length, cfg.seq_length,
-                                                                self.obs_keys)
-                expert_obs = n.normalizer(raw_obs)
-                expert_z = self._expert_latents(n.normalizer(raw_next))
+                expert_obs, expert_next = self._expert_transitions()
+                expert_z = self._expert_latents(expert_next)
             phi_s, phi_next = self._phi(obs), self._phi(next_obs)
             mixed = mix_latents(phi_next, expert_z if expert_z is not None else phi_next,
                                 goal_ratio=cfg.train_goal_ratio, expert_ratio=cfg.expert_asm_ratio, generator=g)
@@ -198,22 +165,16 @@ class TeCHAgent:
             metrics |= m
 
         with torch.no_grad():
-            next_action = sample_action(n.actor(concat(next_obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
-        loss, q = n.critic.loss(obs=obs, action=action, z=z, next_obs=next_obs, next_action=next_action,
-                                reward=reward, discount=discount, pessimism=cfg.critic_pessimism)
-        self.optimizers.step(["critic"], loss)
-        metrics |= {"critic_loss": loss.detach(), "critic_q": q, "reward": reward.mean()}
-        if self.aux:
-            aux_reward = n.aux_critic.reward(batch)
-            loss, q = n.aux_critic.loss(obs=obs, action=action, z=z, next_obs=next_obs, next_action=next_action,
-                                        reward=aux_reward, discount=discount, pessimism=cfg.aux_critic_pessimism)
-            self.optimizers.step(["aux_critic"], loss)
-            metrics |= {"aux_critic_loss": loss.detach(), "aux_critic_q": q, "aux_reward": aux_reward.mean()}
-        metrics |= self._update_actor(obs, z)
+            next_action = self._policy_action(next_obs, z)
+        td = {"obs": obs, "action": action, "z": z, "next_obs": next_obs, "next_action": next_action,
+              "discount": discount}
+        metrics |= self._td_step("critic", n.critic, reward, pessimism=cfg.critic_pessimism, **td)
+        metrics["reward"] = reward.mean()
+        metrics |= self._aux_step(batch, **td)
+        metrics |= self._actor_step(obs, z)
 
         n.critic.update_target(cfg.critic_target_tau)
-        if self.aux:
-            n.aux_critic.update_target(cfg.critic_target_tau)
+        self._update_aux_target()
         return metrics
 
     def _update_te(self, obs: Obs, next_obs: Obs, goals: Obs | None) -> dict[str, Tensor]:
@@ -233,19 +194,9 @@ class TeCHAgent:
         return {"te_loss": -j.detach(), "te_distance": d.detach().mean(), "te_slack": c.detach().mean(),
                 "te_step": step.mean(), "dual_lambda": lam.detach(), "phi_norm": phi_x.detach().norm(dim=-1).mean()}
 
-    def _update_actor(self, obs: Obs, z: Tensor) -> dict[str, Tensor]:
-        cfg, n, g = self.cfg, self.nets, self.generator
-        action = sample_action(n.actor(concat(obs, cfg.actor.keys), z), cfg.actor_std, cfg.stddev_clip, g)
-        q = n.critic.value(obs, z, action, cfg.actor_pessimism)
-        loss = -q.mean()
-        metrics = {"q": q.mean().detach()}
-        if self.aux:
-            scale = q.abs().mean().detach() if cfg.scale_reg else 1.0
-            q_aux = n.aux_critic.value(obs, z, action, cfg.actor_pessimism)
-            loss = loss - cfg.reg_coeff_aux * scale * q_aux.mean()
-            metrics["q_aux"] = q_aux.mean().detach()
-        self.optimizers.step(["actor"], loss)
-        return metrics | {"actor_loss": loss.detach()}
+    def _actor_value(self, obs: Obs, z: Tensor, action: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        q = self.nets.critic.value(obs, z, action, self.cfg.actor_pessimism)
+        return q, {"q": q.mean().detach()}
 
     # ------------------------------------------------------------------ inference
     def infer_z(self, task: str, data: Any) -> Tensor:
@@ -267,15 +218,8 @@ class TeCHAgent:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        return {"nets": self.nets.state_dict(),
-                "optimizers": self.optimizers.state_dict(),
-                "generator": self.generator.get_state(), "z_buffer": self.z_buffer.state_dict(),
-                "rollout": self.rollout.state_dict(), "rl_started": self.rl_started}
+        return super().state_dict() | {"rl_started": self.rl_started}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.nets.load_state_dict(state["nets"])
-        self.optimizers.load_state_dict(state["optimizers"])
-        self.generator.set_state(state["generator"].cpu())
-        self.z_buffer.load_state_dict(state["z_buffer"])
-        self.rollout.load_state_dict(state["rollout"])
+        super().load_state_dict(state)
         self.rl_started = bool(state["rl_started"])
