@@ -19,6 +19,7 @@ FORMAT_VERSIONS: dict[str, int] = {
     "report": 1,
     "checkpoint": 1,
     "export": 1,
+    "goal-poses": 1,
 }
 
 

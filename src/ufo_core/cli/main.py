@@ -7,6 +7,7 @@ import typer
 from ufo_core import __version__
 from ufo_core.cli import data, robot, sim
 from ufo_core.cli.common import err_console
+from ufo_core.cli.eval import evaluate, prompt
 from ufo_core.cli.plugins import plugins
 from ufo_core.cli.quickstart import quickstart
 from ufo_core.cli.train import train
@@ -22,6 +23,8 @@ app.add_typer(sim.app, name="sim")
 app.command("plugins")(plugins)
 app.command("quickstart")(quickstart)
 app.command("train")(train)
+app.command("eval")(evaluate)
+app.command("prompt")(prompt)
 
 
 def _version(value: bool) -> None:

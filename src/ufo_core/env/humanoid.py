@@ -19,7 +19,7 @@ from ufo_core.env import quat
 from ufo_core.env.aux_terms import AUX_NAMES, AuxIndices, auxiliary_terms, soft_limits
 from ufo_core.env.config import EnvConfig
 from ufo_core.env.motion_states import MotionStates
-from ufo_core.motion.library import MotionLibrary
+from ufo_core.motion.library import LibraryClip, MotionLibrary
 from ufo_core.robot.model import RobotModel
 from ufo_core.sim.factory import make_backend
 from ufo_core.sim.model_builder import build_sim_model
@@ -37,7 +37,9 @@ class StepResult:
 
 class HumanoidEnv:
     def __init__(self, robot: RobotModel, cfg: EnvConfig, library: MotionLibrary | None = None, *, backend=None,
-                 sim=None):
+                 sim=None, clips: list[LibraryClip] | None = None):
+        """`clips`: the motion clips whose frames resets and reference observations index (`motions`); the
+        library's training split by default. Evaluation passes the clips it scores, e.g. a test split."""
         self.cfg = cfg
         self.spec = robot.spec
         self.sim = sim or build_sim_model(robot, physics_hz=cfg.physics_hz)
@@ -51,8 +53,13 @@ class HumanoidEnv:
         self._init_indices()
         self._init_buffers()
         self.library = library
-        self.motions = MotionStates.from_clips(library.split("train"), self.device) if library else None
-        self.sampler = library.train_sampler(seed=cfg.seed) if library else None
+        self.sampler = None
+        if library is not None:
+            self.sampler = (library.train_sampler(seed=cfg.seed) if clips is None
+                            else library.sampler_over(clips, seed=cfg.seed))
+            clips = library.split("train") if clips is None else clips
+        self.clips = clips
+        self.motions = MotionStates.from_clips(clips, self.device) if clips else None
         self._randomize_model()
 
     # ------------------------------------------------------------------ set-up
@@ -188,21 +195,37 @@ class HumanoidEnv:
             self.sampler.load_state_dict(state["sampler"])
 
     # ------------------------------------------------------------------ internals
+    def reset_to(self, ids: torch.Tensor, flat_index: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Reset worlds `ids` to given motion frames (flat indices into `motions`), or to the default standing
+        pose when `flat_index` is None, never lying down; returns every world's observation. Evaluation and
+        prompting start their episodes this way (domain randomisation applies as configured)."""
+        ids = ids.to(self.device)
+        qpos, qvel = self._default_state(ids.numel())
+        if flat_index is not None:
+            self._frame_state(qpos, qvel, flat_index.to(self.device))
+        self._start_episodes(ids, qpos, qvel)
+        return self._observe(self.backend.state(), history_rows=ids)
+
+    def _default_state(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.default_qpos.expand(n, -1).clone(), torch.zeros(n, self.sim.model.nv, device=self.device)
+
+    def _frame_state(self, qpos: torch.Tensor, qvel: torch.Tensor, f: torch.Tensor) -> None:
+        """Write motion frames `f` into the (k, nq) / (k, nv) state rows."""
+        m = self.motions
+        qpos[:, :3], qpos[:, 3:7] = m.root_pos[f], m.root_quat[f]
+        qpos[:, self.qpos_addr] = m.joint_pos[f]
+        qvel[:, :3] = m.root_lin_vel[f]
+        qvel[:, 3:6] = quat.rotate_inverse(m.root_quat[f], m.root_ang_vel[f])  # free joint: local frame
+        qvel[:, self.dof_addr] = m.joint_vel[f]
+
     def _reset(self, ids: torch.Tensor) -> None:
         n_ids = ids.numel()
-        qpos = self.default_qpos.expand(n_ids, -1).clone()
-        qvel = torch.zeros(n_ids, self.sim.model.nv, device=self.device)
+        qpos, qvel = self._default_state(n_ids)
         if self.motions is not None:
             clips = torch.as_tensor(self.sampler.sample(n_ids), device=self.device)
             frames = (torch.rand(n_ids, generator=self.generator, device=self.device)
                       * self.motions.length[clips]).long()
-            f = self.motions.flat_index(clips, frames)
-            m = self.motions
-            qpos[:, :3], qpos[:, 3:7] = m.root_pos[f], m.root_quat[f]
-            qpos[:, self.qpos_addr] = m.joint_pos[f]
-            qvel[:, :3] = m.root_lin_vel[f]
-            qvel[:, 3:6] = quat.rotate_inverse(m.root_quat[f], m.root_ang_vel[f])  # free joint: local frame
-            qvel[:, self.dof_addr] = m.joint_vel[f]
+            self._frame_state(qpos, qvel, self.motions.flat_index(clips, frames))
             lying = torch.rand(n_ids, generator=self.generator, device=self.device) < self.cfg.lie_down_prob
             if lying.any():
                 sign = torch.where(torch.rand(n_ids, generator=self.generator, device=self.device) < 0.5, -1.0, 1.0)
@@ -210,6 +233,10 @@ class HumanoidEnv:
                 qpos[lying, 3:7] = quat.multiply(tilt[lying], qpos[lying, 3:7])
                 qpos[lying, 2] = self.cfg.lie_down_height_fraction * self.spec.standing_height
                 qvel[lying, :6] = 0.0
+        self._start_episodes(ids, qpos, qvel)
+
+    def _start_episodes(self, ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        n_ids = ids.numel()
         self.backend.set_state(ids, qpos, qvel)
         dr = self.cfg.domain_rand
         self.pose_offset[ids] = (self._uniform((n_ids, self.spec.num_joints), -dr.default_pose_offset_rad,
@@ -257,15 +284,15 @@ class HumanoidEnv:
         return {"state": ob.state_vector(terms), "last_action": self.last_action.clone(), "history_actor": history,
                 "privileged_state": ob.privileged_state(*self._bodies(state))}
 
-    def reference_observations(self, flat_index: torch.Tensor) -> dict[str, torch.Tensor]:
+    def reference_observations(self, flat_index: torch.Tensor, *, still: bool = False) -> dict[str, torch.Tensor]:
         """Observations of motion frames in the env layout (no noise, no history, last_action 0, joint
-        positions relative to the nominal default pose): expert batches and inference targets."""
-        m = self.motions
-        terms = ob.proprio_terms(m.joint_pos[flat_index] - self.default_pos, m.joint_vel[flat_index],
-                                 m.root_quat[flat_index], quat.rotate_inverse(m.root_quat[flat_index],
-                                                                              m.root_ang_vel[flat_index]))
-        n = flat_index.numel()
+        positions relative to the nominal default pose): expert batches and inference targets. `still` zeroes
+        every velocity: a goal pose is a state to hold, not one passing through (the reference's goals too)."""
+        m, f = self.motions, flat_index
+        speed = 0.0 if still else 1.0
+        terms = ob.proprio_terms(m.joint_pos[f] - self.default_pos, speed * m.joint_vel[f], m.root_quat[f],
+                                 speed * quat.rotate_inverse(m.root_quat[f], m.root_ang_vel[f]))
         return {"state": ob.state_vector(terms),
-                "last_action": torch.zeros(n, self.spec.num_joints, device=self.device),
-                "privileged_state": ob.privileged_state(m.body_pos[flat_index], m.body_quat[flat_index],
-                                                        m.body_lin_vel[flat_index], m.body_ang_vel[flat_index])}
+                "last_action": torch.zeros(f.numel(), self.spec.num_joints, device=self.device),
+                "privileged_state": ob.privileged_state(m.body_pos[f], m.body_quat[f], speed * m.body_lin_vel[f],
+                                                        speed * m.body_ang_vel[f])}

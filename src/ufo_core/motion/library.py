@@ -121,13 +121,17 @@ class MotionLibrary:
         return [c for c in self.clips if c.split == name]
 
     def train_sampler(self, *, seed: int, sampler: str = "fixed-ratio"):
-        """A Sampler over the training clips; returned clip ids index `split("train")`."""
+        """A Sampler over the training clips with the manifest's dataset ratio; clip ids index `split("train")`."""
+        return self.sampler_over(self.split("train"), seed=seed, weights=self.weights, sampler=sampler)
+
+    def sampler_over(self, clips: list[LibraryClip], *, seed: int, weights: dict[str, float] | None = None,
+                     sampler: str = "fixed-ratio"):
+        """A Sampler over `clips` (ids index that list); datasets weigh `weights`, equally when None."""
         from ufo_core.registry import get_registry
 
-        train = self.split("train")
-        names = list(self.weights)
-        cls = get_registry().sampler(sampler)
-        return cls([names.index(c.dataset) for c in train], [self.weights[n] for n in names], seed=seed)
+        names = list(weights) if weights is not None else sorted({c.dataset for c in clips})
+        share = [weights[n] for n in names] if weights is not None else [1.0] * len(names)
+        return get_registry().sampler(sampler)([names.index(c.dataset) for c in clips], share, seed=seed)
 
 
 def _library_clip(entry: DatasetEntry, path: Path, digest: str, key: str, data: ImportedClip) -> LibraryClip:

@@ -32,15 +32,20 @@ def choose_gl() -> str:
     return os.environ["MUJOCO_GL"]
 
 
-def render_qpos(robot: RobotModel, qpos: np.ndarray, out: Path, *, fps: float, width: int = 640,
-                height: int = 480, distance: float = 3.0, azimuth: float = 135.0, elevation: float = -18.0) -> Path:
-    """Render a (T, nq) trajectory with a camera following the root; returns the MP4 path. The OpenGL platform
-    is MUJOCO_GL (see `choose_gl`)."""
+def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Path, *, fps: float,
+                width: int = 640, height: int = 480, distance: float = 3.0, azimuth: float = 135.0,
+                elevation: float = -18.0) -> Path:
+    """Render a (T, nq) trajectory with a camera following the root; returns the MP4 path. Several trajectories
+    of equal length (e.g. a rollout and its reference) play side by side, each `width` wide with its own
+    camera. The OpenGL platform is MUJOCO_GL (see `choose_gl`)."""
     import imageio.v2 as imageio
     import mujoco
 
     from ufo_core.sim.model_builder import build_sim_model
 
+    panels = [np.asarray(q) for q in (qpos if isinstance(qpos, list) else [qpos])]
+    if len({p.shape[0] for p in panels}) != 1:
+        raise ValueError(f"side-by-side trajectories must have equal length, got {[p.shape[0] for p in panels]}")
     model = build_sim_model(robot, for_training=False).model
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
@@ -53,11 +58,14 @@ def render_qpos(robot: RobotModel, qpos: np.ndarray, out: Path, *, fps: float, w
     renderer = mujoco.Renderer(model, height=height, width=width)
     try:
         with imageio.get_writer(out, fps=fps, codec="libx264", quality=7, macro_block_size=8) as writer:
-            for frame in qpos:
-                data.qpos[:] = frame
-                mujoco.mj_forward(model, data)
-                renderer.update_scene(data, camera)
-                writer.append_data(renderer.render())
+            for t in range(panels[0].shape[0]):
+                images = []
+                for panel in panels:
+                    data.qpos[:] = panel[t]
+                    mujoco.mj_forward(model, data)
+                    renderer.update_scene(data, camera)
+                    images.append(renderer.render())
+                writer.append_data(np.concatenate(images, axis=1))
     finally:
         renderer.close()  # one left to interpreter shutdown prints a ctypes error
     return out

@@ -40,19 +40,24 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def build_env(cfg: RunConfig, *, seed: int) -> HumanoidEnv:
+def load_robot_and_motions(robot_name: str, data: str | None, control_hz: float):
+    """(RobotModel, MotionLibrary): the registered robot and the manifest's motions at the control rate, or the
+    robot's embedded synthetic motions when `data` is None."""
     from ufo_core.motion.cache import MotionCache
     from ufo_core.motion.library import MotionLibrary
     from ufo_core.motion.manifest import Manifest
     from ufo_core.registry import get_registry
     from ufo_core.robot.model import RobotModel
 
-    robot = RobotModel.load(get_registry().robot(cfg.robot))
-    if cfg.data is None:
-        library = MotionLibrary.synthetic(robot, cfg.env.control_hz)
-    else:
-        spec, base = Manifest.read(Path(cfg.data))
-        library = MotionLibrary.from_manifest(spec, base, robot, cache=MotionCache())
+    robot = RobotModel.load(get_registry().robot(robot_name))
+    if data is None:
+        return robot, MotionLibrary.synthetic(robot, control_hz)
+    spec, base = Manifest.read(Path(data))
+    return robot, MotionLibrary.from_manifest(spec, base, robot, cache=MotionCache())
+
+
+def build_env(cfg: RunConfig, *, seed: int) -> HumanoidEnv:
+    robot, library = load_robot_and_motions(cfg.robot, cfg.data, cfg.env.control_hz)
     env_cfg = EnvConfig.from_data({**cfg.env.model_dump(), "seed": seed})
     return HumanoidEnv(robot, env_cfg, library)
 

@@ -1,0 +1,341 @@
+"""Tracking and goal-reaching metrics on recorded rollouts.
+
+A rollout records W worlds in parallel for T steps: simulated joint positions ``q`` (W, T, n) and root positions
+(W, T, 3), and for tracking the reference ``q_ref`` and reference root positions of the same shapes. World w's
+clip covers steps ``t < lengths[w]``; everything after is padding and never enters a number. Step t of the
+simulation is compared with step t of the reference: whether step 0 is the reset frame (error 0 by
+construction, which the reference's in-training EMD includes and its joint-MAE tool leaves out) is the
+caller's choice of what to record.
+
+Tracking, per clip:
+  * ``mae`` = mean over steps of e_t = mean_j |q_j(t) − q^ref_j(t)| (radians): the reference's
+    ``joint_pos_mae_abs_mean_over_dof``, the headline "tracking MAE" of the paper (0.1266). ``mae_std`` is the
+    std over the clip's steps of e_t, so `aggregate_tracking` can pool all steps of all clips exactly as that tool
+    does (one mean and std over every step), besides the mean over clips.
+  * ``mae_l2`` = mean over steps of ||q(t) − q^ref(t)||₂: the joint-vector norm of the issue's definition (and
+    the reference's ``mpjpe_l`` without its ×1000 milli-radian scale).
+  * ``emd`` = the Earth Mover's Distance between the unordered point clouds {q(t)} and {q^ref(t)} in R^n, uniform
+    weights, Euclidean ground cost, solved exactly with POT's network simplex. **EMD ignores time**: it compares
+    the sets of poses visited, so a rollout that plays the clip backwards, or in any shuffled order, scores 0.
+    It is the reference's prioritisation signal and is reported for comparison; MAE is the metric that sees
+    order. Cost: a T × T distance matrix per clip (T = 500 is 2 MB; a 10 000-frame clip would be 800 MB).
+    A solve that stops before optimality raises `EmdNotConverged` rather than returning a wrong number.
+  * falls: a world has fallen at step t when (a) its root is lower than ``min_height_fraction`` × the robot's
+    standing height while the reference root at t is not (so tracking a lying-down or get-up frame is no fall),
+    or (b) its root is farther than ``max_root_distance`` from the reference root, measured in 3-D: a drift
+    across the floor and a collapse below a standing reference both count. The ``pre_fall_*`` metrics cover the
+    steps before the first fall (all steps if none; None if it fell at step 0).
+
+Goal reaching, per world with a fixed goal pose q_g: e_t = mean_j |q_j(t) − q_g,j|; ``final_mae`` = e at the
+last step (the reference's ``final_joint_mae``), ``errors`` the whole curve, ``time_to_reach`` the first step
+with e_t < threshold (None if never).
+
+Results are frozen dataclasses whose `to_dict` is plain JSON (floats, ints, bools, None: never NaN).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import ot
+import torch
+from pydantic import Field
+from scipy.spatial.distance import cdist
+
+from ufo_core.config import StrictModel
+
+ArrayLike = np.ndarray | torch.Tensor | Sequence[Any]
+
+#: Network-simplex iteration cap: 100× the reference's 100 000, headroom for clips longer than its 10 s
+#: (iterations grow faster than the point count). A non-optimal solve is an error either way (`EmdNotConverged`).
+EMD_MAX_ITERATIONS = 10_000_000
+
+
+class EmdNotConverged(RuntimeError):
+    """POT's network simplex stopped before optimality: its value is an upper bound, not the EMD."""
+
+
+class FallCriteria(StrictModel):
+    """When a world counts as fallen (see the module docstring); distances in metres."""
+
+    min_height_fraction: float = Field(default=0.5, gt=0, allow_inf_nan=False)
+    max_root_distance: float = Field(default=0.5, gt=0, allow_inf_nan=False)
+
+
+@dataclass(frozen=True)
+class TrackingResult:
+    """Metrics of one world tracking one clip. ``steps`` counts the valid (unpadded) steps."""
+
+    clip: str
+    dataset: str
+    split: str
+    steps: int
+    mae: float
+    mae_std: float
+    mae_l2: float
+    emd: float
+    fell: bool
+    first_fall_step: int | None
+    pre_fall_steps: int
+    pre_fall_mae: float | None
+    pre_fall_mae_l2: float | None
+    pre_fall_emd: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class GoalResult:
+    """Goal reaching of one world: ``errors[t]`` is the mean absolute joint error at step t."""
+
+    goal: str
+    steps: int
+    final_mae: float
+    min_mae: float
+    reached: bool
+    time_to_reach: int | None
+    errors: list[float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+# ---------------------------------------------------------------------------------------------- inputs
+
+
+def as_numpy(x: ArrayLike) -> np.ndarray:
+    """float64 numpy array from a numpy array, a torch tensor (any device, detached) or a nested sequence."""
+    if isinstance(x, torch.Tensor):
+        x = x.detach().to("cpu", torch.float64).numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+def valid_lengths(lengths: ArrayLike | None, worlds: int, steps: int) -> np.ndarray:
+    """Per-world valid step counts as ints in [1, steps]; None means every world uses all `steps`."""
+    if lengths is None:
+        return np.full(worlds, steps, dtype=np.int64)
+    raw = lengths.detach().cpu().numpy() if isinstance(lengths, torch.Tensor) else np.asarray(lengths)
+    if raw.shape != (worlds,) or not np.issubdtype(raw.dtype, np.integer):
+        raise ValueError(f"lengths must be {worlds} integers, got dtype {raw.dtype} shape {raw.shape}")
+    out = raw.astype(np.int64)
+    if out.min() < 1 or out.max() > steps:
+        raise ValueError(f"lengths must lie in [1, {steps}], got {out.min()}..{out.max()}")
+    return out
+
+
+def _mask(lengths: np.ndarray, steps: int) -> np.ndarray:
+    return np.arange(steps)[None, :] < lengths[:, None]
+
+
+def _check_finite(name: str, x: np.ndarray, mask: np.ndarray) -> None:
+    bad = ~np.isfinite(x).reshape(*x.shape[:2], -1).all(-1) & mask
+    if bad.any():
+        w, t = np.argwhere(bad)[0]
+        raise ValueError(f"{name} is not finite in world {w} at step {t} (a diverged simulation?)")
+
+
+def _paired(name: str, a: ArrayLike, b: ArrayLike, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    x, y = as_numpy(a), as_numpy(b)
+    if x.ndim != 3 or x.shape != y.shape or (width is not None and x.shape[2] != width):
+        want = f"(W, T, {width})" if width is not None else "(W, T, n)"
+        raise ValueError(f"{name} and its reference must both be {want}, got {x.shape} and {y.shape}")
+    return x, y
+
+
+# ---------------------------------------------------------------------------------------------- per step
+
+
+def joint_abs_error(q: ArrayLike, q_ref: ArrayLike) -> np.ndarray:
+    """(W, T) mean over joints of |q − q_ref|; `q_ref` may be (W, n) for one pose per world."""
+    x, y = as_numpy(q), as_numpy(q_ref)
+    return np.abs(x - (y[:, None] if y.ndim == 2 else y)).mean(-1)
+
+
+def joint_l2_error(q: ArrayLike, q_ref: ArrayLike) -> np.ndarray:
+    """(W, T) Euclidean norm of q − q_ref over joints."""
+    return np.linalg.norm(as_numpy(q) - as_numpy(q_ref), axis=-1)
+
+
+def emd(x: ArrayLike, y: ArrayLike, *, max_iterations: int = EMD_MAX_ITERATIONS) -> float:
+    """Exact EMD between point clouds x (N, n) and y (M, n) with uniform weights and Euclidean cost.
+
+    Order is ignored (see the module docstring). Raises `EmdNotConverged` unless POT reports an optimal solve.
+    """
+    a, b = as_numpy(x), as_numpy(y)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or not len(a) or not len(b):
+        raise ValueError(f"EMD needs two non-empty (N, n) clouds of one dimension, got {a.shape} and {b.shape}")
+    cost = cdist(a, b)  # from differences: exact zeros for equal poses, unlike POT's |a|² + |b|² − 2ab form
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # POT warns on a non-optimal solve; we raise instead
+        value, log = ot.emd2(np.full(len(a), 1.0 / len(a)), np.full(len(b), 1.0 / len(b)), cost,
+                             numItermax=max_iterations, log=True)
+    if log["result_code"] != 1:
+        raise EmdNotConverged(f"EMD of {len(a)} × {len(b)} points not optimal: {log['warning']} "
+                              f"(max_iterations={max_iterations})")
+    return max(float(value), 0.0)
+
+
+# ---------------------------------------------------------------------------------------------- falls
+
+
+def first_fall_steps(root: ArrayLike, root_ref: ArrayLike, *, standing_height: float,
+                     lengths: ArrayLike | None = None,
+                     criteria: FallCriteria | None = None) -> list[int | None]:
+    """First valid step at which each world has fallen (module docstring), or None."""
+    if not standing_height > 0:
+        raise ValueError(f"standing_height must be positive, got {standing_height}")
+    crit = criteria or FallCriteria()
+    pos, ref = _paired("root", root, root_ref, width=3)
+    mask = _mask(valid_lengths(lengths, pos.shape[0], pos.shape[1]), pos.shape[1])
+    _check_finite("root", pos, mask)
+    _check_finite("reference root", ref, mask)
+    low = crit.min_height_fraction * standing_height
+    too_low = (pos[..., 2] < low) & (ref[..., 2] >= low)
+    too_far = np.linalg.norm(pos - ref, axis=-1) > crit.max_root_distance
+    fallen = (too_low | too_far) & mask
+    return [int(np.argmax(f)) if f.any() else None for f in fallen]
+
+
+# ---------------------------------------------------------------------------------------------- tracking
+
+
+def tracking_metrics(q: ArrayLike, q_ref: ArrayLike, root: ArrayLike, root_ref: ArrayLike, *,
+                     standing_height: float, lengths: ArrayLike | None = None,
+                     criteria: FallCriteria | None = None, clips: Sequence[str] | None = None,
+                     datasets: Sequence[str] | None = None, splits: Sequence[str] | None = None,
+                     emd_max_iterations: int = EMD_MAX_ITERATIONS) -> list[TrackingResult]:
+    """One `TrackingResult` per world; `clips`, `datasets`, `splits` label them for `aggregate_tracking`."""
+    x, y = _paired("q", q, q_ref)
+    worlds, steps = x.shape[:2]
+    n = valid_lengths(lengths, worlds, steps)
+    mask = _mask(n, steps)
+    _check_finite("q", x, mask)
+    _check_finite("reference q", y, mask)
+    falls = first_fall_steps(root, root_ref, standing_height=standing_height, lengths=n, criteria=criteria)
+    abs_err, l2_err = joint_abs_error(x, y), joint_l2_error(x, y)
+    labels = [_labels(name, values, worlds) for name, values in (("clips", clips), ("datasets", datasets),
+                                                                  ("splits", splits))]
+    results = []
+    for w in range(worlds):
+        k = int(n[w])
+        cut = k if falls[w] is None else falls[w]
+        full_emd = emd(x[w, :k], y[w, :k], max_iterations=emd_max_iterations)
+        pre_emd = full_emd if cut == k else (emd(x[w, :cut], y[w, :cut], max_iterations=emd_max_iterations)
+                                             if cut else None)
+        results.append(TrackingResult(
+            clip=labels[0][w], dataset=labels[1][w], split=labels[2][w], steps=k,
+            mae=float(abs_err[w, :k].mean()), mae_std=float(abs_err[w, :k].std()),
+            mae_l2=float(l2_err[w, :k].mean()), emd=full_emd, fell=falls[w] is not None,
+            first_fall_step=falls[w], pre_fall_steps=cut,
+            pre_fall_mae=float(abs_err[w, :cut].mean()) if cut else None,
+            pre_fall_mae_l2=float(l2_err[w, :cut].mean()) if cut else None, pre_fall_emd=pre_emd))
+    return results
+
+
+def _labels(name: str, values: Sequence[str] | None, worlds: int) -> list[str]:
+    if values is None:
+        return [""] * worlds
+    if len(values) != worlds:
+        raise ValueError(f"{name} has {len(values)} labels for {worlds} worlds")
+    return [str(v) for v in values]
+
+
+# ---------------------------------------------------------------------------------------------- goals
+
+
+def goal_reaching(q: ArrayLike, goals: ArrayLike, *, threshold: float = 0.1, lengths: ArrayLike | None = None,
+                  labels: Sequence[str] | None = None) -> list[GoalResult]:
+    """One `GoalResult` per world for joint positions q (W, T, n) held against goal poses (W, n).
+
+    Reached means e_t < `threshold` (radians, mean over joints) at some valid step; `time_to_reach` is the
+    first such step. `final_mae` is e at the world's last valid step.
+    """
+    x, g = as_numpy(q), as_numpy(goals)
+    if x.ndim != 3 or g.shape != (x.shape[0], x.shape[2]):
+        raise ValueError(f"q must be (W, T, n) and goals (W, n), got {x.shape} and {g.shape}")
+    if not threshold > 0:
+        raise ValueError(f"threshold must be positive, got {threshold}")
+    worlds, steps = x.shape[:2]
+    n = valid_lengths(lengths, worlds, steps)
+    _check_finite("q", x, _mask(n, steps))
+    if not np.isfinite(g).all():
+        raise ValueError("goal poses are not finite")
+    err = joint_abs_error(x, g)
+    names = _labels("labels", labels, worlds)
+    results = []
+    for w in range(worlds):
+        curve = err[w, : n[w]]
+        below = np.flatnonzero(curve < threshold)
+        results.append(GoalResult(goal=names[w], steps=int(n[w]), final_mae=float(curve[-1]),
+                                  min_mae=float(curve.min()), reached=bool(below.size),
+                                  time_to_reach=int(below[0]) if below.size else None,
+                                  errors=[float(e) for e in curve]))
+    return results
+
+
+# ---------------------------------------------------------------------------------------------- aggregates
+
+
+def summarize(values: Iterable[float | None]) -> dict[str, float | int | None]:
+    """count, mean, std (population, ddof 0), min and max of the values that are not None."""
+    v = np.array([x for x in values if x is not None], dtype=np.float64)
+    if not v.size:
+        return {"count": 0, "mean": None, "std": None, "min": None, "max": None}
+    return {"count": int(v.size), "mean": float(v.mean()), "std": float(v.std()), "min": float(v.min()),
+            "max": float(v.max())}
+
+
+def aggregate_tracking(results: Sequence[TrackingResult]) -> dict[str, Any]:
+    """Means over clips, fall count, the MAE pooled over all steps, and the same per dataset and per split.
+
+    ``mae_over_steps`` weights clips by their step counts: the reference tool's global mean and std over every
+    step of every clip, the number to set against the paper's 0.1266. Groups appear only when labelled.
+    """
+    out = _tracking_summary(results)
+    for key, attr in (("by_dataset", "dataset"), ("by_split", "split")):
+        groups = _group(results, attr)
+        if groups:
+            out[key] = {name: _tracking_summary(members) for name, members in groups.items()}
+    return out
+
+
+def aggregate_goals(results: Sequence[GoalResult]) -> dict[str, Any]:
+    """Goal count, how many were reached, final MAE statistics and time-to-reach over the reached ones."""
+    return {"goals": len(results), "reached": sum(r.reached for r in results),
+            "final_mae": summarize(r.final_mae for r in results),
+            "time_to_reach": summarize(r.time_to_reach for r in results)}
+
+
+def _tracking_summary(results: Sequence[TrackingResult]) -> dict[str, Any]:
+    falls = sum(r.fell for r in results)
+    out: dict[str, Any] = {"clips": len(results), "falls": falls,
+                           "fall_rate": falls / len(results) if results else None,
+                           "mae_over_steps": _pooled(results)}
+    for name in ("mae", "mae_l2", "emd", "pre_fall_mae", "pre_fall_mae_l2", "pre_fall_emd"):
+        out[name] = summarize(getattr(r, name) for r in results)
+    return out
+
+
+def _pooled(results: Sequence[TrackingResult]) -> dict[str, float | int | None]:
+    """Mean and std of e_t over the union of all clips' steps, from each clip's count, mean and std."""
+    steps = sum(r.steps for r in results)
+    if not steps:
+        return {"steps": 0, "mean": None, "std": None}
+    mean = sum(r.steps * r.mae for r in results) / steps
+    second = sum(r.steps * (r.mae_std**2 + r.mae**2) for r in results) / steps
+    return {"steps": steps, "mean": mean, "std": math.sqrt(max(second - mean**2, 0.0))}
+
+
+def _group(results: Sequence[TrackingResult], attr: str) -> dict[str, list[TrackingResult]]:
+    """Results by the value of a label attribute; unlabelled ("") results belong to no group."""
+    groups: dict[str, list[TrackingResult]] = {}
+    for r in results:
+        if label := getattr(r, attr):
+            groups.setdefault(label, []).append(r)
+    return groups

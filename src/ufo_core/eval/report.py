@@ -1,0 +1,198 @@
+"""What `ufo eval` leaves in its output folder: `eval.json` (everything), `report.md` (the tables a person
+reads), plots (per-clip errors, error over time, goal errors, reward returns, the run's learning curves) and
+MP4 videos of chosen tracking episodes, simulation beside reference."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ufo_core.config import atomic_write_text
+from ufo_core.eval.suites import POLICIES, Recording
+from ufo_core.robot.model import RobotModel
+from ufo_core.train.run_log import plot_learning_curves
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _fmt(x: float | int | None, digits: int = 4) -> str:
+    if x is None:
+        return "–"
+    return f"{x:.{digits}f}" if isinstance(x, float) else str(x)
+
+
+def _tracking_rows(result: dict[str, Any]) -> list[str]:
+    rows = ["| policy | split | segments | MAE (rad) | MAE over steps | L2 (rad) | EMD | falls | pre-fall MAE |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for name in POLICIES:
+        if name not in result["policies"]:
+            continue
+        summary = result["policies"][name]["summary"]
+        groups = summary.get("by_split", {result["split"]: summary})
+        for split, g in groups.items():
+            rows.append(f"| {name} | {split} | {g['clips']} | {_fmt(g['mae']['mean'])} | "
+                        f"{_fmt(g['mae_over_steps']['mean'])} | {_fmt(g['mae_l2']['mean'])} | "
+                        f"{_fmt(g['emd']['mean'])} | {g['falls']} | {_fmt(g['pre_fall_mae']['mean'])} |")
+    return rows
+
+
+def _goal_rows(result: dict[str, Any]) -> list[str]:
+    rows = ["| policy | goals | reached | final MAE (rad) | time to reach (steps) |", "|---|---|---|---|---|"]
+    for name, p in result["policies"].items():
+        s = p["summary"]
+        rows.append(f"| {name} | {s['goals']} | {s['reached']} | {_fmt(s['final_mae']['mean'])} | "
+                    f"{_fmt(s['time_to_reach']['mean'], 1)} |")
+    return rows
+
+
+def _reward_rows(result: dict[str, Any]) -> list[str]:
+    names = list(result["policies"])
+    rows = ["| reward | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for reward in result["rewards"]:
+        rows.append(f"| {reward} | " + " | ".join(_fmt(result["policies"][n]["returns"][reward], 1)
+                                                 for n in names) + " |")
+    rows.append("| **mean** | " + " | ".join(_fmt(result["policies"][n]["mean_return"], 1) for n in names) + " |")
+    return rows
+
+
+def _plot_tracking(result: dict[str, Any], out: Path) -> list[Path]:
+    plt = _pyplot()
+    split = result["split"]
+    policies = [n for n in POLICIES if n in result["policies"]]
+    episodes = {n: result["policies"][n]["episodes"] for n in policies}
+    labels = [e["clip"] for e in episodes["trained"]]
+    fig, ax = plt.subplots(figsize=(max(6, 0.12 * len(labels)), 3.5))
+    width = 0.8 / len(policies)
+    for i, name in enumerate(policies):
+        ax.bar(np.arange(len(labels)) + i * width, [e["mae"] for e in episodes[name]], width, label=name)
+    ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, labels, rotation=90, fontsize=5)
+    ax.set_ylabel("joint MAE (rad)")
+    ax.set_title(f"tracking MAE per segment ({split})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    per_clip = out / f"tracking_{split}_per_segment.png"
+    fig.savefig(per_clip, dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name in policies:
+        curve = result["policies"][name]["error_over_time"]
+        ax.plot(np.arange(1, len(curve) + 1), curve, label=name)
+    ax.set_xlabel("control step")
+    ax.set_ylabel("mean joint error (rad)")
+    ax.set_title(f"tracking error over time ({split}, mean over segments)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    over_time = out / f"tracking_{split}_error_over_time.png"
+    fig.savefig(over_time, dpi=110)
+    plt.close(fig)
+    return [per_clip, over_time]
+
+
+def _plot_goals(result: dict[str, Any], out: Path) -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for name, p in result["policies"].items():
+        curves = np.array([e["errors"] for e in p["episodes"]])
+        ax.plot(np.arange(1, curves.shape[1] + 1), curves.mean(0), label=name)
+    ax.axhline(result["threshold"], color="grey", ls="--", lw=0.8, label="reach threshold")
+    ax.set_xlabel("control step")
+    ax.set_ylabel("mean joint error to goal (rad)")
+    ax.set_title(f"goal reaching ({len(result['goals'])} goals, mean)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = out / "goal_error_over_time.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _plot_rewards(result: dict[str, Any], out: Path) -> Path:
+    plt = _pyplot()
+    names, rewards = list(result["policies"]), result["rewards"]
+    fig, ax = plt.subplots(figsize=(max(6, 0.3 * len(rewards)), 3.5))
+    width = 0.8 / len(names)
+    for i, name in enumerate(names):
+        ax.bar(np.arange(len(rewards)) + i * width, [result["policies"][name]["returns"][r] for r in rewards],
+               width, label=name)
+    ax.set_xticks(np.arange(len(rewards)) + 0.4 - width / 2, rewards, rotation=90, fontsize=6)
+    ax.set_ylabel(f"return over {result['steps']} steps")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "reward_returns.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(out: Path, results: dict[str, Any], *, header: dict[str, str], run_dir: Path | None) -> Path:
+    """eval.json, report.md and the plots; returns the report's path."""
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "eval.json", json.dumps(results, indent=1, allow_nan=False) + "\n")
+    lines = ["# Evaluation", ""] + [f"- **{k}**: {v}" for k, v in header.items()] + [""]
+    plots: list[Path] = []
+    for result in results.get("tracking", []):
+        lines += [f"## Tracking ({result['split']})", "",
+                  f"{result['segments']} segments, up to {result['steps']} steps each, every segment in its own "
+                  "world. MAE: mean over steps and joints of |q − q_ref| (the paper's metric), averaged over "
+                  "segments; MAE over steps pools all steps (the reference tool's global mean); L2: mean over "
+                  "steps of ‖q − q_ref‖; EMD: optimal transport between the unordered sets of simulated and "
+                  "reference joint vectors (order in time is ignored). Pre-fall: the same before the first fall.",
+                  "", *_tracking_rows(result), ""]
+        plots += _plot_tracking(result, out)
+    if "goal" in results:
+        r = results["goal"]
+        lines += ["## Goal reaching", "", f"{len(r['goals'])} goals, {r['steps']} steps from each goal clip's "
+                  f"first frame; reached: mean joint error below {r['threshold']} rad.", "", *_goal_rows(r), ""]
+        plots.append(_plot_goals(r, out))
+    if "reward" in results:
+        r = results["reward"]
+        if "skipped" in r:
+            lines += ["## Reward optimisation", "", f"Skipped: {r['skipped']}", ""]
+        else:
+            lines += ["## Reward optimisation", "", f"Latents from {r['samples']:,} motion frames; {r['steps']} "
+                      "steps from the default pose; return = sum of the per-step reward (each in [0, 1]).", "",
+                      *_reward_rows(r), ""]
+            plots.append(_plot_rewards(r, out))
+    if run_dir is not None and (curves := plot_learning_curves(run_dir / "metrics.csv",
+                                                               out / "learning_curves.png")):
+        plots.append(curves)
+    lines += ["## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots]
+    videos = sorted(out.glob("*.mp4"))
+    if videos:
+        lines += ["", "## Videos (simulation left, reference or goal right)", ""] + [f"- [{v.name}]({v.name})"
+                                                                            for v in videos]
+    report = out / "report.md"
+    atomic_write_text(report, "\n".join(lines) + "\n")
+    return report
+
+
+def render_videos(robot: RobotModel, recording: Recording, out: Path, *, count: int, fps: float,
+                  prefix: str) -> list[Path]:
+    """MP4s of `count` episodes spread over the recorded ones: simulation, and beside it the reference when
+    there is one."""
+    from ufo_core.sim.video import render_qpos
+
+    worlds = recording.qpos.shape[0]
+    picks = sorted({int(i) for i in np.linspace(0, worlds - 1, min(count, worlds)).round()}) if count else []
+    paths = []
+    for w in picks:
+        n = int(recording.lengths[w])
+        name = recording.labels[w].replace("/", "_").replace("@", "_from_")
+        panels = [recording.qpos[w, :n].numpy()]
+        if recording.reference is not None:
+            panels.append(recording.reference[w, :n].numpy())
+        paths.append(render_qpos(robot, panels, out / f"{prefix}_{name}.mp4", fps=fps, width=480, height=360))
+    return paths

@@ -1,0 +1,98 @@
+"""A trained run opened for evaluation: its config, checkpoint, robot, motions, and agents built on an
+evaluation environment (the checkpoint's weights, or a fresh initialisation as the untrained baseline)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import yaml
+
+from ufo_core.env.config import DomainRandomization, EnvConfig
+from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.errors import UfoError
+from ufo_core.motion.library import LibraryClip, MotionLibrary
+from ufo_core.protocols import Agent, AgentContext
+from ufo_core.robot.model import RobotModel
+from ufo_core.train.checkpoint import load_part, resolve_checkpoint
+from ufo_core.train.config import RunConfig
+from ufo_core.train.expert import ExpertMotions
+from ufo_core.train.trainer import load_robot_and_motions, resolve_device
+
+SPLITS = ("train", "test")
+
+
+class EvalError(UfoError):
+    """An evaluation request that cannot be served (no such split, clip or frame, unsupported task)."""
+
+
+@dataclass
+class TrainedRun:
+    cfg: RunConfig
+    checkpoint: Path
+    step: int  # environment steps the checkpoint was trained for
+    robot: RobotModel
+    library: MotionLibrary
+    device: torch.device
+
+    @classmethod
+    def open(cls, run: Path, *, data: str | None = None, device: str = "auto") -> TrainedRun:
+        """`run`: a run folder (its latest checkpoint) or a checkpoint folder; `data`: a manifest whose clips to
+        evaluate on instead of the run's own."""
+        checkpoint = resolve_checkpoint(run)
+        cfg = RunConfig.from_data(yaml.safe_load((checkpoint / "config.yaml").read_text()),
+                                  source=str(checkpoint / "config.yaml"))
+        trainer = load_part(checkpoint, "trainer", "cpu")
+        robot, library = load_robot_and_motions(cfg.robot, data if data is not None else cfg.data,
+                                                cfg.env.control_hz)
+        return cls(cfg=cfg, checkpoint=checkpoint, step=int(trainer["env_steps"]), robot=robot, library=library,
+                   device=resolve_device(device))
+
+    def motion_file_library(self, path: Path) -> MotionLibrary:
+        """The clips of one motion file (any registered format), validated and at the control rate, as a test
+        split: what `ufo prompt --motion` tracks."""
+        from ufo_core.motion.library import import_file
+        from ufo_core.registry import get_registry
+
+        if not path.is_file():
+            raise EvalError(f"--motion {path}: no such file")
+        source = get_registry().motion_source_for(path, "auto")
+        hz = self.cfg.env.control_hz
+        digest, key, imported = import_file(path, self.robot, source=source, fps=None, control_hz=hz, cache=None)
+        clips = [LibraryClip(dataset="prompt", split="test", file=str(path), sha256=digest, cache_key=key, data=c)
+                 for c in imported]
+        return MotionLibrary(self.robot, hz, clips, {})
+
+    def clips(self, split: str) -> list[LibraryClip]:
+        """The clips of a split ("train", "test" or "all"); an empty split is an error naming the splits there."""
+        clips = self.library.clips if split == "all" else self.library.split(split)
+        if not clips:
+            have = sorted({c.split for c in self.library.clips})
+            raise EvalError(f"no clips in split '{split}' of this run's motion data (splits there: {have}); "
+                            "pass --split with one of those, or --data with a manifest that has a test split")
+        return clips
+
+    def env(self, clips: list[LibraryClip], num_worlds: int, *, episode_steps: int, backend: str = "auto",
+            domain_rand: bool = False, noise: bool = False) -> HumanoidEnv:
+        """An evaluation environment over `clips`: domain randomisation and observation noise off unless asked
+        (the reference evaluated with both on, dossier 10), no early termination, and episodes long enough
+        that no world is reset by a time-out inside `episode_steps`."""
+        base = self.cfg.env
+        cfg = EnvConfig.from_data({
+            **base.model_dump(), "num_envs": num_worlds, "backend": backend, "fall_height_fraction": None,
+            "episode_s": (episode_steps + 1) / base.control_hz, "seed": self.cfg.train.seed,
+            "domain_rand": (base.domain_rand if domain_rand else DomainRandomization.off()).model_dump(),
+            "noise": {**base.noise.model_dump(), "enabled": noise and base.noise.enabled}})
+        return HumanoidEnv(self.robot, cfg, self.library, clips=clips)
+
+    def agent(self, agent_cls: type[Agent], env: HumanoidEnv, *, trained: bool = True) -> Agent:
+        """The run's agent on `env` with the checkpoint's weights, or (trained=False) freshly initialised with
+        the run's seed: the untrained baseline."""
+        ctx = AgentContext(obs_dims=env.observation_dims, action_dim=env.spec.num_joints,
+                           aux_names=tuple(env.aux_names), device=self.device, seed=self.cfg.train.seed,
+                           expert=ExpertMotions(env, seed=self.cfg.train.seed + 1, device=self.device))
+        agent = agent_cls(agent_cls.Config.from_data(self.cfg.agent, source="agent"), ctx)
+        if trained:
+            agent.load_state_dict(load_part(self.checkpoint, "agent", "cpu"))
+        return agent
