@@ -130,7 +130,9 @@ def test_the_trained_agent_answers_the_protocol(site, trained, monkeypatch):
     get_registry()  # discovered before the wheel's folder is importable, so no other test sees the plugin
     monkeypatch.syspath_prepend(str(site))
     try:
-        from ufo_gcsl.agent import GCSLAgent, UnsupportedTaskError
+        from ufo_gcsl.agent import GCSLAgent
+
+        from ufo_core.errors import UnsupportedTaskError
 
         run = trained / "run"
         trainer = Trainer(RunConfig.load(run / "config.yaml"), run, GCSLAgent)

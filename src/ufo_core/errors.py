@@ -42,3 +42,8 @@ class FormatVersionError(UfoError):
 
 class PluginError(UfoError):
     """A plugin failed to load or registered something invalid."""
+
+
+class UnsupportedTaskError(UfoError, NotImplementedError):
+    """An agent has no latent for this kind of task (e.g. TeCH and reward prompting). Evaluation skips the
+    suite and says why; a prompt reports it as bad input."""

@@ -81,8 +81,17 @@ class Agent(Protocol):
     from the replay buffer (and expert windows), and infers z for a task. Its `Config` is a strict pydantic
     model; `presets()` names partial run configs (sections "agent", "train", "env") such as tiny, 24gb, paper.
 
+    `act` returns actions in [−1, 1] (the environment scales them to joint targets), without gradients.
     `update` returns 0-dim tensors, not floats, so that the trainer syncs with the device only when it logs.
-    `state_dict` holds everything a resumed run needs (networks, optimizers, random streams, latent state)."""
+    `infer_z(task, data)`: "goal": data = observations of goal states (rows) → one z per row; "tracking":
+    data = observations of one motion's T frames → (T, d), z_t aims at frame t + 1; "reward": data =
+    (observations, rewards (N,)) of sampled states → one z. A task the agent has no latent for raises
+    `ufo_core.errors.UnsupportedTaskError` (evaluation then skips that suite and says why).
+    `state_dict` holds everything a resumed run needs (networks, optimizers, random streams, latent state):
+    nested dicts/lists of tensors, arrays, numbers, strings and None (`ufo_core.train.state_io`); it is loaded
+    back on the CPU. Optional: a class attribute `headline_metrics` (names from `update`) that `ufo train`
+    prints per log row. `ufo_core.train.latent_agent.LatentActorCritic` implements the shared parts of an
+    actor-critic agent; `examples/ufo-agent-template` is a complete agent written against this protocol only."""
 
     name: ClassVar[str]
     Config: ClassVar[type[StrictModel]]

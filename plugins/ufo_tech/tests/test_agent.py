@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from ufo_tech.agent import TeCHAgent, UnsupportedTaskError
+from ufo_tech.agent import TeCHAgent
 from ufo_tech.losses import tracking_weights
 
-from ufo_core.errors import UfoError
+from ufo_core.errors import UfoError, UnsupportedTaskError
 from ufo_core.nn.layers import project_z
 from ufo_core.train import trainer as trainer_module
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint

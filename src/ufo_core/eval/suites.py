@@ -18,6 +18,7 @@ from pydantic import Field
 
 from ufo_core.config import StrictModel
 from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.errors import UnsupportedTaskError
 from ufo_core.eval import metrics
 from ufo_core.eval.episodes import (
     Policy,
@@ -194,7 +195,7 @@ class Evaluator:
 
         try:
             trained_z = latents(agents["trained"])
-        except NotImplementedError as e:  # e.g. TeCH: no reward prompting
+        except UnsupportedTaskError as e:  # e.g. TeCH: no reward prompting
             return {"skipped": str(e)}, None
 
         def per_world(env: HumanoidEnv) -> torch.Tensor:

@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ufo_core.errors import UfoError
+from ufo_core.errors import UnsupportedTaskError
 from ufo_core.nn import ObsNormalizer, Optimizers, build_actor, build_encoder, check_keys, concat, sample_action
 from ufo_core.protocols import AgentContext
 from ufo_core.train.latent import RolloutLatents, ZBuffer
@@ -34,8 +34,6 @@ from ufo_gcsl.config import PRESETS, GCSLConfig
 Obs = Mapping[str, Tensor]
 
 
-class UnsupportedTaskError(UfoError, NotImplementedError):
-    """A task this agent has no latent for (GCSL: reward prompting)."""
 
 
 class GCSLNetworks(nn.Module):

@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
-from ufo_core.errors import UfoError
+from ufo_core.errors import UnsupportedTaskError
 from ufo_core.nn import (
     AuxiliaryCritic,
     Critic,
@@ -42,8 +42,6 @@ from ufo_tech.losses import discounted_window, dual_loss, progress_reward, te_ob
 Obs = Mapping[str, Tensor]
 
 
-class UnsupportedTaskError(UfoError, NotImplementedError):
-    """A task this agent has no latent for (TeCH: reward prompting)."""
 
 
 class TeCHNetworks(nn.Module):
