@@ -22,6 +22,7 @@ from ufo_core.errors import UnsupportedTaskError
 from ufo_core.eval import metrics
 from ufo_core.eval.episodes import (
     Policy,
+    Rollout,
     agent_policy,
     cut_segments,
     default_pose_policy,
@@ -34,6 +35,7 @@ from ufo_core.eval.goals import GoalPose, GoalSelection
 from ufo_core.eval.rewards import REWARDS, evaluate_reward, load_reward
 from ufo_core.eval.task_state import TaskState
 from ufo_core.eval.trained import EvalError, TrainedRun
+from ufo_core.motion.library import LibraryClip
 from ufo_core.protocols import Agent
 
 SUITES = ("tracking", "goal", "reward")
@@ -69,6 +71,54 @@ class Recording:
     per_step: torch.Tensor  # (W, T − 1) the per-step error or reward
 
 
+class TrackingEpisodes:
+    """Clips cut into segments, each tracked in its own world of one environment, with their references.
+    `make_env(worlds, steps, clips)` builds that environment (evaluation settings, or the trainer's)."""
+
+    def __init__(self, clips: list[LibraryClip], make_env, *, control_hz: float, segment_s: float | None,
+                 max_segments: int | None):
+        segments = cut_segments([c.clip.num_frames for c in clips],
+                                None if segment_s is None else round(segment_s * control_hz),
+                                min_steps=round(control_hz))
+        if max_segments is not None and len(segments) > max_segments:
+            segments = [segments[i] for i in np.linspace(0, len(segments) - 1, max_segments).round().astype(int)]
+        if not segments:
+            raise EvalError("the clips to track are all shorter than 2 frames: nothing to track")
+        self.clips, self.segments = clips, segments
+        self.steps = max(seg.length for seg in segments) - 1
+        self.env: HumanoidEnv = make_env(len(segments), self.steps, clips)
+        self.flat, lengths = segment_frames(self.env, segments)
+        self.lengths = lengths.cpu()
+        self.reference = reference_qpos(self.env, self.flat).cpu()
+        self.labels = {"clips": [f"{clips[g.clip].clip.name}@{g.start}" for g in segments],
+                       "datasets": [clips[g.clip].dataset for g in segments],
+                       "splits": [clips[g.clip].split for g in segments]}
+
+    def latents(self, agent: Agent, device: torch.device) -> torch.Tensor:
+        return tracking_latents(agent, self.env, self.flat, self.lengths.to(self.env.device), device=device)
+
+    def score(self, policy: Policy, latents: torch.Tensor, device: torch.device,
+              fall: metrics.FallCriteria) -> tuple[list[metrics.TrackingResult], Rollout, np.ndarray]:
+        """Run the segments once; (per-segment results, the rollout, per-step joint errors (W, T − 1))."""
+        env = self.env
+        rollout = run_episodes(env, policy, latents, self.steps, start_frames=self.flat[:, 0], device=device)
+        addr = env.qpos_addr.cpu()
+        # frame 0 is the reference's own start: score frames 1 .. L−1 (the reference tool's e_{t+1})
+        q, q_ref = rollout.qpos[:, 1:, addr], self.reference[:, 1:, addr]
+        results = metrics.tracking_metrics(q, q_ref, rollout.qpos[:, 1:, :3], self.reference[:, 1:, :3],
+                                           standing_height=env.spec.standing_height, lengths=self.lengths - 1,
+                                           criteria=fall, **self.labels)
+        return results, rollout, metrics.joint_abs_error(q, q_ref)
+
+    def clip_means(self, results: list[metrics.TrackingResult], field: str) -> tuple[np.ndarray, np.ndarray]:
+        """(clip indices, mean of `field` over each clip's segments): per-clip scores for the sampler."""
+        values: dict[int, list[float]] = {}
+        for seg, r in zip(self.segments, results, strict=True):
+            values.setdefault(seg.clip, []).append(getattr(r, field))
+        ids = np.array(sorted(values))
+        return ids, np.array([np.mean(values[i]) for i in ids])
+
+
 class Evaluator:
     """Builds environments and agents for one run and runs its suites."""
 
@@ -95,43 +145,24 @@ class Evaluator:
     def tracking(self, split: str) -> tuple[dict[str, Any], Recording]:
         """Results of every policy, and the trained policy's trajectories (for videos)."""
         s, run = self.settings, self.run
-        clips = run.clips(split)
-        hz = run.cfg.env.control_hz
-        segments = cut_segments([c.clip.num_frames for c in clips],
-                                None if s.segment_s is None else round(s.segment_s * hz), min_steps=round(hz))
-        if s.max_segments is not None and len(segments) > s.max_segments:
-            segments = [segments[i] for i in np.linspace(0, len(segments) - 1, s.max_segments).round().astype(int)]
-        if not segments:
-            raise EvalError(f"the clips of split '{split}' are all shorter than 2 frames: nothing to track")
-        steps = max(seg.length for seg in segments) - 1
-        env = self._env(clips, len(segments), steps)
-        flat, lengths = segment_frames(env, segments)
-        ref = reference_qpos(env, flat).cpu()
-        labels = {"clips": [f"{clips[g.clip].clip.name}@{g.start}" for g in segments],
-                  "datasets": [clips[g.clip].dataset for g in segments],
-                  "splits": [clips[g.clip].split for g in segments]}
-        agents = self._agents(env)
-        trained_z = tracking_latents(agents["trained"], env, flat, lengths, device=run.device)
-        out: dict[str, Any] = {"split": split, "segments": len(segments), "steps": steps, "policies": {}}
-        addr = env.qpos_addr.cpu()
+        episodes = TrackingEpisodes(run.clips(split), lambda worlds, steps, clips: self._env(clips, worlds, steps),
+                                    control_hz=run.cfg.env.control_hz, segment_s=s.segment_s,
+                                    max_segments=s.max_segments)
+        agents = self._agents(episodes.env)
+        trained_z = episodes.latents(agents["trained"], run.device)
+        out: dict[str, Any] = {"split": split, "segments": len(episodes.segments), "steps": episodes.steps,
+                               "policies": {}}
         for name, agent in agents.items():
-            z = trained_z if agent is None or name == "trained" else tracking_latents(agent, env, flat, lengths,
-                                                                                   device=run.device)
-            rollout = run_episodes(env, self._policy(agent, env), z, steps, start_frames=flat[:, 0],
-                                   device=run.device)
-            # frame 0 is the reference's own start: score frames 1 .. L−1 (the reference tool's e_{t+1})
-            q, q_ref = rollout.qpos[:, 1:, addr], ref[:, 1:, addr]
-            results = metrics.tracking_metrics(q, q_ref, rollout.qpos[:, 1:, :3], ref[:, 1:, :3],
-                                               standing_height=env.spec.standing_height, lengths=lengths.cpu() - 1,
-                                               criteria=s.fall, **labels)
-            valid = torch.arange(steps)[None] < (lengths.cpu() - 1)[:, None]
-            err = metrics.joint_abs_error(q, q_ref)
+            z = trained_z if agent is None or name == "trained" else episodes.latents(agent, run.device)
+            results, rollout, err = episodes.score(self._policy(agent, episodes.env), z, run.device, s.fall)
+            valid = torch.arange(episodes.steps)[None] < (episodes.lengths - 1)[:, None]
             out["policies"][name] = {
                 "summary": metrics.aggregate_tracking(results), "episodes": [r.to_dict() for r in results],
                 "error_over_time": (np.where(valid, err, 0).sum(0) / np.maximum(valid.sum(0).numpy(), 1)).tolist(),
                 "seconds": rollout.seconds}
             if name == "trained":
-                recording = Recording(labels["clips"], rollout.qpos, ref, lengths.cpu(), torch.as_tensor(err))
+                recording = Recording(episodes.labels["clips"], rollout.qpos, episodes.reference, episodes.lengths,
+                                      torch.as_tensor(err))
         return out, recording
 
     # ------------------------------------------------------------------ goals

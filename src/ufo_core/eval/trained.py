@@ -92,7 +92,9 @@ class TrainedRun:
         ctx = AgentContext(obs_dims=env.observation_dims, action_dim=env.spec.num_joints,
                            aux_names=tuple(env.aux_names), device=self.device, seed=self.cfg.train.seed,
                            expert=ExpertMotions(env, seed=self.cfg.train.seed + 1, device=self.device))
-        agent = agent_cls(agent_cls.Config.from_data(self.cfg.agent, source="agent"), ctx)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.cfg.train.seed)  # as the trainer does: the untrained agent is the run's start
+            agent = agent_cls(agent_cls.Config.from_data(self.cfg.agent, source="agent"), ctx)
         if trained:
             agent.load_state_dict(load_part(self.checkpoint, "agent", "cpu"))
         return agent
