@@ -14,11 +14,24 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ufo_core.env.config import DomainRandomization, EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.protocols import Agent
 
 #: acts for every world: (observations, latents (W, d)) → actions (W, n)
 Policy = Callable[[Mapping[str, Tensor], Tensor], Tensor]
+
+
+def eval_env_config(base: EnvConfig, *, num_worlds: int, episode_steps: int, backend: str, seed: int,
+                    domain_rand: bool = False, noise: bool = False) -> EnvConfig:
+    """The training environment's config for evaluation: domain randomisation and observation noise off unless
+    asked (the reference evaluated with both on, dossier 10), no early termination, and episodes long enough
+    that no world is reset by a time-out inside `episode_steps`."""
+    return EnvConfig.from_data({
+        **base.model_dump(), "num_envs": num_worlds, "backend": backend, "fall_height_fraction": None,
+        "episode_s": (episode_steps + 1) / base.control_hz, "seed": seed,
+        "domain_rand": (base.domain_rand if domain_rand else DomainRandomization.off()).model_dump(),
+        "noise": {**base.noise.model_dump(), "enabled": noise and base.noise.enabled}})
 
 
 @dataclass(frozen=True)

@@ -9,9 +9,9 @@ from pathlib import Path
 import torch
 import yaml
 
-from ufo_core.env.config import DomainRandomization, EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.errors import UfoError
+from ufo_core.eval.episodes import eval_env_config
 from ufo_core.motion.library import LibraryClip, MotionLibrary
 from ufo_core.protocols import Agent, AgentContext
 from ufo_core.robot.model import RobotModel
@@ -75,15 +75,9 @@ class TrainedRun:
 
     def env(self, clips: list[LibraryClip], num_worlds: int, *, episode_steps: int, backend: str = "auto",
             domain_rand: bool = False, noise: bool = False) -> HumanoidEnv:
-        """An evaluation environment over `clips`: domain randomisation and observation noise off unless asked
-        (the reference evaluated with both on, dossier 10), no early termination, and episodes long enough
-        that no world is reset by a time-out inside `episode_steps`."""
-        base = self.cfg.env
-        cfg = EnvConfig.from_data({
-            **base.model_dump(), "num_envs": num_worlds, "backend": backend, "fall_height_fraction": None,
-            "episode_s": (episode_steps + 1) / base.control_hz, "seed": self.cfg.train.seed,
-            "domain_rand": (base.domain_rand if domain_rand else DomainRandomization.off()).model_dump(),
-            "noise": {**base.noise.model_dump(), "enabled": noise and base.noise.enabled}})
+        """An evaluation environment over `clips` (see `eval_env_config`)."""
+        cfg = eval_env_config(self.cfg.env, num_worlds=num_worlds, episode_steps=episode_steps, backend=backend,
+                              seed=self.cfg.train.seed, domain_rand=domain_rand, noise=noise)
         return HumanoidEnv(self.robot, cfg, self.library, clips=clips)
 
     def agent(self, agent_cls: type[Agent], env: HumanoidEnv, *, trained: bool = True) -> Agent:

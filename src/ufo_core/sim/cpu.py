@@ -26,7 +26,8 @@ class MujocoCpuBackend:
         self.device = torch.device("cpu")
         m = sim.model
         self._batch = mjbatch.Batch(m, nsim=num_worlds, nthread=threads or os.cpu_count() or 1, persistent=True)
-        self._qpos, self._qvel, self._ctrl = (self._batch.bind(f) for f in ("qpos", "qvel", "ctrl"))
+        self._qpos, self._qvel, self._ctrl, self._warmstart = (self._batch.bind(f) for f in
+                                                               ("qpos", "qvel", "ctrl", "qacc_warmstart"))
         self._sensor = sim.contact_sensor_adr[:, None] + np.arange(3)
         self._root_of = torch.as_tensor(m.body_rootid[1:], dtype=torch.long)
         self._expanded: dict[str, np.ndarray] = {}
@@ -36,6 +37,7 @@ class MujocoCpuBackend:
         idx = ids.cpu().numpy()
         self._qpos[idx] = qpos.cpu().double().numpy()
         self._qvel[idx] = qvel.cpu().double().numpy()
+        self._warmstart[idx] = 0.0  # a fresh start: the solver must not warm-start from the world's past
         self._run(self._batch.forward, idx, stage=mujoco.mjtStage.mjSTAGE_VEL.value)
 
     def add_velocity(self, ids: torch.Tensor, delta: torch.Tensor) -> None:

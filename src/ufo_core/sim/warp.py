@@ -104,7 +104,7 @@ class MujocoWarpBackend:
         self._xpos, self._xquat = wp.to_torch(d.xpos)[:, 1:], wp.to_torch(d.xquat)[:, 1:]
         self._cvel, self._subtree_com = wp.to_torch(d.cvel)[:, 1:], wp.to_torch(d.subtree_com)
         self._actuator_force, self._overflow = wp.to_torch(d.actuator_force), wp.to_torch(d.overflow)
-        self._sensordata = wp.to_torch(d.sensordata)
+        self._sensordata, self._warmstart = wp.to_torch(d.sensordata), wp.to_torch(d.qacc_warmstart)
         adr, count = sim.contact_sensor_adr, len(sim.contact_sensor_adr)
         # The sensors are usually adjacent, which makes their forces a plain view; otherwise state() gathers.
         adjacent = count > 0 and np.array_equal(adr, adr[0] + 3 * np.arange(count))
@@ -122,6 +122,7 @@ class MujocoWarpBackend:
             ids = ids.to(self.device, torch.long)
             self._qpos[ids] = qpos.to(self.device, torch.float32)
             self._qvel[ids] = qvel.to(self.device, torch.float32)
+            self._warmstart[ids] = 0.0  # a fresh start: the solver must not warm-start from the world's past
             # All worlds are recomputed; for the others this reproduces what they already hold.
             self._run("velocity", self._velocity_stage)
 

@@ -38,6 +38,11 @@ class TrainConfig(StrictModel):
     #: cap this process's PyTorch GPU memory (e.g. 24 to check that a preset fits a 24 GB card); the
     #: simulator's own buffers (MuJoCo-Warp) are allocated outside PyTorch and are not counted
     gpu_memory_gb: float | None = Field(None, gt=0)
+    #: transitions between tracking evaluations of the training clips (0: off), run with the first log row at
+    #: or after each multiple; each sets the clip sampler's priorities from the clips' EMD within each dataset
+    eval_every: int = Field(3_200_000, ge=0)
+    eval_segments: int = Field(1024, ge=1)  # at most this many 10 s segments (worlds), evenly spread
+    prioritize: bool = True  # priority = 2^(2·clip(EMD, 0.5, 2)), the reference's "exp" mode
     tensorboard: bool = True
     wandb: bool = False
     wandb_project: str = "ufo"

@@ -96,6 +96,7 @@ class Trainer:
         self.obs: dict[str, torch.Tensor] | None = None
         self._sums: dict[str, torch.Tensor] = {}
         self._counts: dict[str, int] = {}
+        self.tracking_eval = None  # built at the first evaluation
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -157,7 +158,9 @@ class Trainer:
                 if _crossed(before, after, t.log_every) or after >= t.env_steps:
                     now = time.perf_counter()
                     row = self._row(now - clock, after - last_steps, self.progress.updates - last_updates)
-                    clock, last_steps, last_updates = now, after, self.progress.updates
+                    if t.eval_every and _crossed(last_steps, after, t.eval_every) and env.motions is not None:
+                        row |= self._evaluate()  # not counted in the throughput of the next row
+                    clock, last_steps, last_updates = time.perf_counter(), after, self.progress.updates
                     log.write(row)
                     written.append(row)
                     if on_row:
@@ -169,6 +172,13 @@ class Trainer:
             log.close()
         self._report()
         return written
+
+    def _evaluate(self) -> dict[str, float]:
+        from ufo_core.train.tracking_eval import TrainingEval
+
+        if self.tracking_eval is None:
+            self.tracking_eval = TrainingEval(self.env, self.cfg.train, self.device)
+        return self.tracking_eval(self.agent)
 
     def _report(self) -> None:
         cfg, env = self.cfg, self.env

@@ -51,5 +51,6 @@ PRESETS: dict[str, dict[str, Any]] = {
                        "lr_b": 1e-4, "lr_discriminator": 1e-4, "ortho_coef": 1.0},
              "env": {"num_envs": 16, "threads": 2},
              "train": {"env_steps": 20_000, "seed_steps": 2_048, "update_every": 256, "num_updates": 4,
-                       "buffer_size": 20_000, "log_every": 1_024, "checkpoint_every": 10_240}},
+                       "buffer_size": 20_000, "log_every": 1_024, "checkpoint_every": 10_240,
+                       "eval_every": 10_240, "eval_segments": 64}},
 }
