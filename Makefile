@@ -17,6 +17,7 @@ install: $(BIN)/ufo
 
 quickstart: $(BIN)/ufo
 	$(BIN)/ufo train --algo fb --robot g1 --preset tiny --out runs/quickstart
+	$(BIN)/ufo eval runs/quickstart --videos 1
 
 test: $(BIN)/ufo
 	$(BIN)/python -m pytest -q

@@ -1,10 +1,11 @@
 # Source on the offline GPU machine after the payload's setup.sh (see ../shared/tools/gpu-payload): puts the
 # simulator stack and this checkout (installed once into /tmp/site2) on the path. Usage: . benchmarks/gpu_env.sh
 if [ ! -d /tmp/site2/ufo_core ]; then
-  pip install -q --no-deps --no-build-isolation --target /tmp/site2 . plugins/ufo_robots plugins/ufo_fb >/dev/null
+  pip install -q --no-deps --no-build-isolation --target /tmp/site2 . plugins/ufo_robots plugins/ufo_fb plugins/ufo_tech >/dev/null
 fi
 export PYTHONPATH=/tmp/site:/tmp/site2
 export UFO_G1_MJCF=$PWD/.gpu-model/g1/g1_simplified.xml
 [ -f "$UFO_G1_MJCF" ] || export UFO_G1_MJCF=/tmp/ufo-gpu/model/g1/g1_simplified.xml
 export WARP_CACHE_PATH=/tmp/warpcache MUJOCO_GL=glfw
 export LAFAN=/tmp/ufo-gpu/lafan1_g1
+export G1_MOVES=/tmp/ufo-gpu/g1_moves

@@ -128,3 +128,10 @@ def test_sigkill_then_resume_matches_an_uninterrupted_run(tmp_path: Path):
     assert resumed.returncode == 0, resumed.stderr
     assert comparable(read_metrics(tmp_path / "killed" / "metrics.csv")) == \
         comparable(read_metrics(tmp_path / "straight" / "metrics.csv"))
+
+
+def test_max_seconds_stops_at_the_next_log_row_with_a_checkpoint(tmp_path: Path):
+    cfg, agent = small_config(4096, "train.max_seconds=0.001")
+    rows = Trainer(cfg, tmp_path / "run", agent).run()
+    assert [int(r["env_steps"]) for r in rows] == [256]
+    assert resolve_checkpoint(tmp_path / "run").name == "step_000000000256"

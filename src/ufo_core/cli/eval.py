@@ -74,7 +74,7 @@ def evaluate(
 
         choose_gl()  # before anything imports mujoco
     from ufo_core.errors import ConfigError
-    from ufo_core.eval.report import render_videos, write_report
+    from ufo_core.eval.report import write_report
     from ufo_core.eval.suites import SUITES, EvalSettings
 
     suites = SUITES if suite == "all" else (suite,)
@@ -97,7 +97,7 @@ def evaluate(
             s = p["summary"]
             console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
                           f"{s['falls']}/{s['clips']} falls ({p['seconds']:.1f} s)")
-        render_videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
+        _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
     if "goal" in suites:
         results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out))
         for name, p in results["goal"]["policies"].items():
@@ -136,7 +136,6 @@ def prompt(
 
         choose_gl()  # before anything imports mujoco
     from ufo_core.errors import ConfigError
-    from ufo_core.eval.report import render_videos
     from ufo_core.eval.suites import EvalSettings
 
     given = [k for k, v in (("--reward", reward), ("--goal", goal), ("--motion", motion)) if v]
@@ -170,8 +169,19 @@ def prompt(
     summary = (f"return {total:.1f} over {steps} steps" if column == "reward"
                else f"mean joint error {float(recording.per_step[0].mean()):.4f} rad")
     if video:
-        render_videos(trained.robot, recording, out, count=1, fps=trained.cfg.env.control_hz, prefix="prompt")
+        _videos(trained.robot, recording, out, count=1, fps=trained.cfg.env.control_hz, prefix="prompt")
     console.print(f"{given[0]} {reward or goal or motion}: {summary} → {out}")
+
+
+def _videos(robot, recording, out: Path, **kwargs) -> None:
+    """Render, or say why not: a machine without an OpenGL platform still gets every number and plot."""
+    from ufo_core.eval.report import render_videos
+
+    try:
+        render_videos(robot, recording, out, **kwargs)
+    except Exception as e:  # mujoco raises FatalError, RuntimeError or OSError, by GL platform
+        console.print(f"[yellow]videos skipped: no offscreen OpenGL here ({type(e).__name__}: {e}); set MUJOCO_GL "
+                      "to egl or osmesa, or pass --videos 0[/]")
 
 
 def _goal_pose(trained, spec: str):

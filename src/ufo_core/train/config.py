@@ -32,6 +32,8 @@ class TrainConfig(StrictModel):
     checkpoint_every: int = Field(3_200_000, ge=1)  # transitions between checkpoints (a multiple of log_every)
     checkpoint_buffer: bool = True  # save the replay buffer (exact resume) or not (smaller, approximate resume)
     keep_checkpoints: int = Field(2, ge=1)
+    #: stop at the first log row after this much wall time (with a checkpoint; `--resume` continues); None: off
+    max_seconds: float | None = Field(None, gt=0)
     seed: int = 4728
     device: str = "auto"  # "auto": cuda when available, else cpu
     tf32: bool = True  # TF32 matmuls on CUDA (the reference's setting)

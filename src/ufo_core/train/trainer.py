@@ -149,6 +149,7 @@ class Trainer:
             self.obs = {k: v.to(dev) for k, v in env.reset().items()}
         written: list[dict[str, float]] = []
         clock, last_steps, last_updates = time.perf_counter(), self.progress.env_steps, self.progress.updates
+        deadline = None if t.max_seconds is None else clock + t.max_seconds
         try:
             while self.progress.env_steps < t.env_steps:
                 before = self.progress.env_steps
@@ -165,9 +166,12 @@ class Trainer:
                     written.append(row)
                     if on_row:
                         on_row(row)
-                    if _crossed(before, after, t.checkpoint_every) or after >= t.env_steps:
+                    out_of_time = deadline is not None and time.perf_counter() > deadline
+                    if _crossed(before, after, t.checkpoint_every) or after >= t.env_steps or out_of_time:
                         self.save()
                         plot_learning_curves(log.path, self.run_dir / "learning_curves.png")
+                    if out_of_time:
+                        break
         finally:
             log.close()
         self._report()

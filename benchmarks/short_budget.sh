@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Train one agent on LAFAN1 G1 for a fixed wall-clock budget on the GPU, then score it with `ufo eval` on the
+# LAFAN1 clips (train split) and g1_moves (test split), with the untrained and default-pose baselines.
+# The same budget and network overrides for every algorithm, so their reports compare.
+#   bash benchmarks/short_budget.sh ALGO SECONDS OUT_DIR      (after `. benchmarks/gpu_env.sh`)
+# Networks: the paper's widths at depth 2 (2048 → 1024 wide, 6 → 2 deep), so that a few minutes hold thousands of
+# updates; schedules are each algorithm's paper preset. TeCH's TE-only phase is cut to 20k transitions and its
+# learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
+set -euo pipefail
+algo=$1 seconds=$2 out=$3
+run=/tmp/ufo-short-$algo
+mkdir -p "$out"
+nets=()
+for net in critic aux_critic actor; do
+  nets+=(--set "agent.$net.hidden=1024" --set "agent.$net.depth=2" --set "agent.$net.embed_depth=2")
+done
+case $algo in
+  fb) nets+=(--set agent.forward.hidden=1024 --set agent.forward.depth=2 --set agent.forward.embed_depth=2) ;;
+  tech) nets+=(--set agent.te_pretrain_env_steps=20480 --set agent.lr_goal_encoder=1e-4 --set agent.lr_actor=3e-4
+               --set agent.lr_critic=3e-4 --set agent.lr_aux_critic=3e-4 --set agent.lr_discriminator=1e-4
+               --set agent.lr_dual=1e-3) ;;
+esac
+rm -rf "$run"
+python3 benchmarks/train_run.py --algo "$algo" --preset paper --lafan "$LAFAN" --test-data "$G1_MOVES" \
+  --env-steps 102400000 --seconds "$seconds" --run-dir "$run" --out "$out/${algo}_train.json" \
+  --set train.tensorboard=false "${nets[@]}" | tail -n 30
+MUJOCO_GL=egl python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --videos 2 --backend mujoco-warp
+tar -czf "$out/${algo}_eval.tar.gz" -C "$out" "${algo}_eval" && rm -rf "${out:?}/${algo}_eval"
