@@ -65,76 +65,69 @@ def _reward_rows(result: dict[str, Any]) -> list[str]:
     return rows
 
 
-def _plot_tracking(result: dict[str, Any], out: Path) -> list[Path]:
+def _bars(path: Path, labels: list[str], series: dict[str, list[float]], *, ylabel: str, title: str,
+          fontsize: int) -> Path:
+    """Grouped bars: one group per label, one bar per series."""
     plt = _pyplot()
-    split = result["split"]
-    policies = [n for n in POLICIES if n in result["policies"]]
-    episodes = {n: result["policies"][n]["episodes"] for n in policies}
-    labels = [e["clip"] for e in episodes["trained"]]
-    fig, ax = plt.subplots(figsize=(max(6, 0.12 * len(labels)), 3.5))
-    width = 0.8 / len(policies)
-    for i, name in enumerate(policies):
-        ax.bar(np.arange(len(labels)) + i * width, [e["mae"] for e in episodes[name]], width, label=name)
-    ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, labels, rotation=90, fontsize=5)
-    ax.set_ylabel("joint MAE (rad)")
-    ax.set_title(f"tracking MAE per segment ({split})")
+    fig, ax = plt.subplots(figsize=(max(6, 0.12 * len(labels) * len(series) / 1.5), 3.5))
+    width = 0.8 / len(series)
+    for i, (name, values) in enumerate(series.items()):
+        ax.bar(np.arange(len(labels)) + i * width, values, width, label=name)
+    ax.set_xticks(np.arange(len(labels)) + 0.4 - width / 2, labels, rotation=90, fontsize=fontsize)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    per_clip = out / f"tracking_{split}_per_segment.png"
-    fig.savefig(per_clip, dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
+    return path
 
+
+def _curves(path: Path, series: dict[str, list[float]], *, ylabel: str, title: str,
+            threshold: float | None = None) -> Path:
+    """One line per series against the control step (steps count from 1)."""
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    for name in policies:
-        curve = result["policies"][name]["error_over_time"]
+    for name, curve in series.items():
         ax.plot(np.arange(1, len(curve) + 1), curve, label=name)
+    if threshold is not None:
+        ax.axhline(threshold, color="grey", ls="--", lw=0.8, label="reach threshold")
     ax.set_xlabel("control step")
-    ax.set_ylabel("mean joint error (rad)")
-    ax.set_title(f"tracking error over time ({split}, mean over segments)")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    over_time = out / f"tracking_{split}_error_over_time.png"
-    fig.savefig(over_time, dpi=110)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-    return [per_clip, over_time]
+    return path
+
+
+def _plot_tracking(result: dict[str, Any], out: Path) -> list[Path]:
+    split, policies = result["split"], [n for n in POLICIES if n in result["policies"]]
+    episodes = {n: result["policies"][n]["episodes"] for n in policies}
+    labels = [e["clip"] for e in episodes["trained"]]
+    per_segment = _bars(out / f"tracking_{split}_per_segment.png", labels,
+                        {n: [e["mae"] for e in episodes[n]] for n in policies}, ylabel="joint MAE (rad)",
+                        title=f"tracking MAE per segment ({split})", fontsize=5)
+    over_time = _curves(out / f"tracking_{split}_error_over_time.png",
+                        {n: result["policies"][n]["error_over_time"] for n in policies},
+                        ylabel="mean joint error (rad)",
+                        title=f"tracking error over time ({split}, mean over segments)")
+    return [per_segment, over_time]
 
 
 def _plot_goals(result: dict[str, Any], out: Path) -> Path:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    for name, p in result["policies"].items():
-        curves = np.array([e["errors"] for e in p["episodes"]])
-        ax.plot(np.arange(1, curves.shape[1] + 1), curves.mean(0), label=name)
-    ax.axhline(result["threshold"], color="grey", ls="--", lw=0.8, label="reach threshold")
-    ax.set_xlabel("control step")
-    ax.set_ylabel("mean joint error to goal (rad)")
-    ax.set_title(f"goal reaching ({len(result['goals'])} goals, mean)")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = out / "goal_error_over_time.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    means = {n: np.array([e["errors"] for e in p["episodes"]]).mean(0).tolist() for n, p in result["policies"].items()}
+    return _curves(out / "goal_error_over_time.png", means, ylabel="mean joint error to goal (rad)",
+                   title=f"goal reaching ({len(result['goals'])} goals, mean)", threshold=result["threshold"])
 
 
 def _plot_rewards(result: dict[str, Any], out: Path) -> Path:
-    plt = _pyplot()
-    names, rewards = list(result["policies"]), result["rewards"]
-    fig, ax = plt.subplots(figsize=(max(6, 0.3 * len(rewards)), 3.5))
-    width = 0.8 / len(names)
-    for i, name in enumerate(names):
-        ax.bar(np.arange(len(rewards)) + i * width, [result["policies"][name]["returns"][r] for r in rewards],
-               width, label=name)
-    ax.set_xticks(np.arange(len(rewards)) + 0.4 - width / 2, rewards, rotation=90, fontsize=6)
-    ax.set_ylabel(f"return over {result['steps']} steps")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = out / "reward_returns.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    rewards = result["rewards"]
+    return _bars(out / "reward_returns.png", rewards,
+                 {n: [p["returns"][r] for r in rewards] for n, p in result["policies"].items()},
+                 ylabel=f"return over {result['steps']} steps", title="reward optimisation", fontsize=6)
 
 
 def write_report(out: Path, results: dict[str, Any], *, header: dict[str, str], run_dir: Path | None) -> Path:
@@ -190,7 +183,7 @@ def render_videos(robot: RobotModel, recording: Recording, out: Path, *, count: 
     paths = []
     for w in picks:
         n = int(recording.lengths[w])
-        name = recording.labels[w].replace("/", "_").replace("@", "_from_")
+        name = recording.labels[w].replace("/", "_").replace(":", "_").replace("@", "_from_")
         panels = [recording.qpos[w, :n].numpy()]
         if recording.reference is not None:
             panels.append(recording.reference[w, :n].numpy())
