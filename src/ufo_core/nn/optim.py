@@ -11,7 +11,7 @@ from torch import Tensor, nn
 class Optimizers:
     def __init__(self, groups: dict[str, tuple[Iterable[nn.Parameter], float]], *, clip_grad_norm: float = 0.0):
         """`groups`: name → (parameters, learning rate); `clip_grad_norm` > 0 clips each group's gradient."""
-        self.optimizers = {name: torch.optim.Adam(list(params), lr=lr) for name, (params, lr) in groups.items()}
+        self.optimizers = {name: _adam(list(params), lr) for name, (params, lr) in groups.items()}
         self.clip_grad_norm = clip_grad_norm
 
     def step(self, names: list[str], loss: Tensor) -> None:
@@ -31,3 +31,8 @@ class Optimizers:
     def load_state_dict(self, state: dict) -> None:
         for k, o in self.optimizers.items():
             o.load_state_dict(state[k])
+
+
+def _adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam; on CUDA the fused kernel (one launch per step for all of a group's tensors, same update rule)."""
+    return torch.optim.Adam(params, lr=lr, fused=bool(params) and all(p.is_cuda for p in params))
