@@ -24,5 +24,5 @@ rm -rf "$run"
 python3 benchmarks/train_run.py --algo "$algo" --preset paper --lafan "$LAFAN" --test-data "$G1_MOVES" \
   --env-steps 102400000 --seconds "$seconds" --run-dir "$run" --out "$out/${algo}_train.json" \
   --set train.tensorboard=false "${nets[@]}" | tail -n 30
-MUJOCO_GL=egl python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --videos 2 --backend mujoco-warp
+python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --videos 2 --backend mujoco-warp
 tar -czf "$out/${algo}_eval.tar.gz" -C "$out" "${algo}_eval" && rm -rf "${out:?}/${algo}_eval"

@@ -217,3 +217,18 @@ def test_goal_reaching_on_an_exponential_approach():
 def test_goal_shapes_are_checked():
     with pytest.raises(ValueError, match="goals"):
         goal_reaching(np.zeros((2, 5, N)), np.zeros((3, N)))
+
+
+def test_emd_many_in_a_process_pool_equals_one_by_one():
+    """The pool path (forced here with 4 workers and a low threshold) gives the in-process numbers, in order."""
+    from ufo_core.eval import metrics
+
+    rng = np.random.default_rng(3)
+    pairs = [(rng.normal(size=(20, 3)), rng.normal(size=(20, 3)) + 0.1 * i) for i in range(8)]
+    old = metrics.PARALLEL_EMD_MIN
+    metrics.PARALLEL_EMD_MIN = 1
+    try:
+        pooled = metrics.emd_many(pairs, workers=4)
+    finally:
+        metrics.PARALLEL_EMD_MIN = old
+    assert pooled == [metrics.emd(x, y) for x, y in pairs]

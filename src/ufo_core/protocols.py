@@ -90,8 +90,12 @@ class Agent(Protocol):
     `state_dict` holds everything a resumed run needs (networks, optimizers, random streams, latent state):
     nested dicts/lists of tensors, arrays, numbers, strings and None (`ufo_core.train.state_io`); it is loaded
     back on the CPU. Optional: a class attribute `headline_metrics` (names from `update`) that `ufo train`
-    prints per log row. `ufo_core.train.latent_agent.LatentActorCritic` implements the shared parts of an
-    actor-critic agent; `examples/ufo-agent-template` is a complete agent written against this protocol only."""
+    prints per log row, and a method `export_modules() -> dict[str, ufo_core.export.modules.ExportModule]`
+    that `ufo export` writes to ONNX: "policy" (the actor's observation keys, then "z" → "action", the
+    deterministic `act` with the normalizer inside) and, if the agent has one, "encoder" (a state's observation
+    keys → "z", as `infer_z("goal")`); without it `ufo export` says the agent cannot be exported.
+    `ufo_core.train.latent_agent.LatentActorCritic` implements the shared parts of an actor-critic agent;
+    `examples/ufo-agent-template` is a complete agent written against this protocol only."""
 
     name: ClassVar[str]
     Config: ClassVar[type[StrictModel]]

@@ -13,8 +13,9 @@ from ufo_core.cli.common import console, friendly
 SUITE_HELP = "tracking | goal | reward | all (reward needs an agent with reward prompting, e.g. fb)."
 
 
-def _evaluator(run: Path, data: Path | None, settings, *, motion: Path | None = None):
-    """The opened run and its Evaluator; `motion`: evaluate on that one file instead of the run's clips."""
+def _evaluator(run: Path, data: Path | None, settings, *, motion: Path | None = None, fps: float | None = None):
+    """The opened run and its Evaluator; `motion`: evaluate on that one file (at `fps` when the file does not
+    say) instead of the run's clips."""
     from dataclasses import replace
 
     from ufo_core.eval.suites import Evaluator
@@ -23,7 +24,7 @@ def _evaluator(run: Path, data: Path | None, settings, *, motion: Path | None = 
 
     trained = TrainedRun.open(run, data=str(data) if data else None)
     if motion is not None:
-        trained = replace(trained, library=trained.motion_file_library(motion))
+        trained = replace(trained, library=trained.motion_file_library(motion, fps=fps))
     return trained, Evaluator(trained, get_registry().agent(trained.cfg.algo), settings)
 
 
@@ -80,8 +81,9 @@ def evaluate(
     suites = SUITES if suite == "all" else (suite,)
     if any(s not in SUITES for s in suites):
         raise ConfigError(f"--suite '{suite}' is not one of {', '.join(SUITES)}, all", field="--suite")
-    settings = EvalSettings(segment_s=segment_s or None, max_segments=max_segments, baselines=baselines,
-                            domain_rand=domain_rand, noise=noise, backend=backend)
+    settings = EvalSettings.from_data(dict(segment_s=segment_s or None, max_segments=max_segments,
+                                           baselines=baselines, domain_rand=domain_rand, noise=noise,
+                                           backend=backend), source="ufo eval options")
     trained, evaluator = _evaluator(run, data, settings)
     out = out or trained.checkpoint.parent.parent / "eval" / f"step_{trained.step}"
     out.mkdir(parents=True, exist_ok=True)
@@ -124,6 +126,8 @@ def prompt(
     reward: str = typer.Option(None, "--reward", help="A built-in reward name or module:function."),
     goal: str = typer.Option(None, "--goal", help="CLIP:FRAME of the run's motion data (frame at control rate)."),
     motion: Path = typer.Option(None, "--motion", help="A motion file to track (any registered format)."),
+    fps: float = typer.Option(None, "--fps", help="Frame rate of the --motion file, for files that do not "
+                                                  "say (e.g. a headerless CSV: LAFAN1 is 30)."),
     steps: int = typer.Option(500, "--steps", help="Steps for reward and goal prompts."),
     out: Path = typer.Option(None, "--out", help="Output folder (default: <run>/prompts/<prompt>)."),
     backend: str = typer.Option("auto", "--backend", help="auto | mujoco | mujoco-warp"),
@@ -141,10 +145,11 @@ def prompt(
     given = [k for k, v in (("--reward", reward), ("--goal", goal), ("--motion", motion)) if v]
     if len(given) != 1:
         raise ConfigError("give exactly one of --reward, --goal, --motion", field="prompt")
-    settings = EvalSettings(baselines=False, backend=backend, segment_s=None, goal_steps=steps,
-                            reward_steps=steps, rewards=[reward] if reward else [])
+    settings = EvalSettings.from_data(dict(baselines=False, backend=backend, segment_s=None, goal_steps=steps,
+                                           reward_steps=steps, rewards=[reward] if reward else []),
+                                      source="ufo prompt options")
     if motion is not None:
-        trained, evaluator = _evaluator(run, None, settings, motion=motion)
+        trained, evaluator = _evaluator(run, None, settings, motion=motion, fps=fps)
         result, recording = evaluator.tracking("all")
         column, name = "joint_error_rad", motion.stem
     else:
@@ -165,9 +170,9 @@ def prompt(
         n = int(recording.lengths[0]) - 1
         writer.writerows((t + 1, f"{float(v):.6g}") for t, v in enumerate(recording.per_step[0, :n]))
     (out / "result.json").write_text(json.dumps(result, indent=1, allow_nan=False) + "\n")
-    total = float(recording.per_step[0, : int(recording.lengths[0]) - 1].sum())
-    summary = (f"return {total:.1f} over {steps} steps" if column == "reward"
-               else f"mean joint error {float(recording.per_step[0].mean()):.4f} rad")
+    valid = recording.per_step[0, :n]  # the first episode's own steps, none of its padding
+    summary = (f"return {float(valid.sum()):.1f} over {n} steps" if column == "reward"
+               else f"mean joint error {float(valid.mean()):.4f} rad")
     if video:
         _videos(trained.robot, recording, out, count=1, fps=trained.cfg.env.control_hz, prefix="prompt")
     console.print(f"{given[0]} {reward or goal or motion}: {summary} → {out}")

@@ -8,6 +8,7 @@ from ufo_core import __version__
 from ufo_core.cli import data, robot, sim
 from ufo_core.cli.common import err_console
 from ufo_core.cli.eval import evaluate, prompt
+from ufo_core.cli.export import export
 from ufo_core.cli.plugins import plugins
 from ufo_core.cli.quickstart import quickstart
 from ufo_core.cli.train import train
@@ -25,6 +26,7 @@ app.command("quickstart")(quickstart)
 app.command("train")(train)
 app.command("eval")(evaluate)
 app.command("prompt")(prompt)
+app.command("export")(export)
 
 
 def _version(value: bool) -> None:

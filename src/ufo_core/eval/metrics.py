@@ -36,9 +36,13 @@ Results are frozen dataclasses whose `to_dict` is plain JSON (floats, ints, bool
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 import warnings
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -181,6 +185,30 @@ def emd(x: ArrayLike, y: ArrayLike, *, max_iterations: int = EMD_MAX_ITERATIONS)
     return max(float(value), 0.0)
 
 
+#: a process pool starts in seconds (each worker imports numpy, POT and this module): only worth it for many
+#: solves on many cores, e.g. a whole motion set on a GPU host; a 2-core machine always solves in process
+PARALLEL_EMD_MIN = 256
+PARALLEL_EMD_MIN_CORES = 4
+
+
+def emd_many(pairs: Sequence[tuple[np.ndarray, np.ndarray]], *, max_iterations: int = EMD_MAX_ITERATIONS,
+             workers: int | None = None) -> list[float]:
+    """`emd` of every (x, y) pair, in order. Many solves (a whole motion set: ~60 ms each at 500 points) run
+    in a pool of processes, one per available core: POT's solver holds the GIL, so threads would not help."""
+    available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = min(workers or available, len(pairs))
+    if workers < PARALLEL_EMD_MIN_CORES or len(pairs) < PARALLEL_EMD_MIN:
+        return [emd(x, y, max_iterations=max_iterations) for x, y in pairs]
+    # spawn, not fork: the caller may hold CUDA or simulator threads that a forked child must not inherit
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(pool.map(partial(_emd_pair, max_iterations=max_iterations), pairs,
+                             chunksize=max(1, len(pairs) // (4 * workers))))
+
+
+def _emd_pair(pair: tuple[np.ndarray, np.ndarray], *, max_iterations: int) -> float:
+    return emd(pair[0], pair[1], max_iterations=max_iterations)
+
+
 # ---------------------------------------------------------------------------------------------- falls
 
 
@@ -221,13 +249,15 @@ def tracking_metrics(q: ArrayLike, q_ref: ArrayLike, root: ArrayLike, root_ref: 
     abs_err, l2_err = joint_abs_error(x, y), joint_l2_error(x, y)
     labels = [_labels(name, values, worlds) for name, values in (("clips", clips), ("datasets", datasets),
                                                                   ("splits", splits))]
+    cuts = [int(n[w]) if falls[w] is None else falls[w] for w in range(worlds)]
+    pre_fall = [w for w in range(worlds) if 0 < cuts[w] < n[w]]
+    values = emd_many([(x[w, :n[w]], y[w, :n[w]]) for w in range(worlds)]
+                      + [(x[w, :cuts[w]], y[w, :cuts[w]]) for w in pre_fall], max_iterations=emd_max_iterations)
+    pre_emds = dict(zip(pre_fall, values[worlds:], strict=True))
     results = []
     for w in range(worlds):
-        k = int(n[w])
-        cut = k if falls[w] is None else falls[w]
-        full_emd = emd(x[w, :k], y[w, :k], max_iterations=emd_max_iterations)
-        pre_emd = full_emd if cut == k else (emd(x[w, :cut], y[w, :cut], max_iterations=emd_max_iterations)
-                                             if cut else None)
+        k, cut, full_emd = int(n[w]), cuts[w], values[w]
+        pre_emd = full_emd if cut == k else pre_emds.get(w)
         results.append(TrackingResult(
             clip=labels[0][w], dataset=labels[1][w], split=labels[2][w], steps=k,
             mae=float(abs_err[w, :k].mean()), mae_std=float(abs_err[w, :k].std()),

@@ -77,9 +77,11 @@ class TrackingEpisodes:
 
     def __init__(self, clips: list[LibraryClip], make_env, *, control_hz: float, segment_s: float | None,
                  max_segments: int | None):
-        segments = cut_segments([c.clip.num_frames for c in clips],
-                                None if segment_s is None else round(segment_s * control_hz),
-                                min_steps=round(control_hz))
+        size = None if segment_s is None else round(segment_s * control_hz)
+        if size is not None and size < 2:
+            raise EvalError(f"segments of {segment_s} s are {size} frames at {control_hz:g} Hz; a segment needs at "
+                            "least 2 frames (0 tracks whole clips)")
+        segments = cut_segments([c.clip.num_frames for c in clips], size, min_steps=round(control_hz))
         if max_segments is not None and len(segments) > max_segments:
             segments = [segments[i] for i in np.linspace(0, len(segments) - 1, max_segments).round().astype(int)]
         if not segments:

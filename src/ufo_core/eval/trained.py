@@ -49,17 +49,19 @@ class TrainedRun:
         return cls(cfg=cfg, checkpoint=checkpoint, step=int(trainer["env_steps"]), robot=robot, library=library,
                    device=resolve_device(device))
 
-    def motion_file_library(self, path: Path) -> MotionLibrary:
-        """The clips of one motion file (any registered format), validated and at the control rate, as a test
-        split: what `ufo prompt --motion` tracks."""
+    def motion_file_library(self, path: Path, *, fps: float | None = None) -> MotionLibrary:
+        """The clips of one motion file (any registered format; `fps` for files that do not give their frame
+        rate), validated and at the control rate, as a test split: what `ufo prompt --motion` tracks."""
         from ufo_core.motion.library import import_file
         from ufo_core.registry import get_registry
 
         if not path.is_file():
             raise EvalError(f"--motion {path}: no such file")
+        if fps is not None and not fps > 0:
+            raise EvalError(f"--fps {fps}: a frame rate must be positive")
         source = get_registry().motion_source_for(path, "auto")
         hz = self.cfg.env.control_hz
-        digest, key, imported = import_file(path, self.robot, source=source, fps=None, control_hz=hz, cache=None)
+        digest, key, imported = import_file(path, self.robot, source=source, fps=fps, control_hz=hz, cache=None)
         clips = [LibraryClip(dataset="prompt", split="test", file=str(path), sha256=digest, cache_key=key, data=c)
                  for c in imported]
         return MotionLibrary(self.robot, hz, clips, {})

@@ -6,7 +6,7 @@ latent schedule, replay batches that update the observation normalizer, expert t
 critics, the auxiliary "sim-to-real" critic, the actor's regularised objective, and checkpoint state. An agent
 subclasses `LatentActorCritic`, builds its networks (a module with `normalizer`, `actor` and, when
 `reg_coeff_aux > 0`, `aux_critic`), calls `_init_learning` with its optimizer groups and implements `update`,
-`infer_z` and `_expert_tracking_latents`.
+`infer_z`, `_expert_tracking_latents` and `_latent_encoder` (which network encodes a state, for export).
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
-from ufo_core.nn import Critic, Optimizers, check_aux_scaling, concat, sample_action
+from ufo_core.export.modules import EncoderExport, ExportModule, PolicyExport
+from ufo_core.nn import Critic, LatentEncoder, Optimizers, check_aux_scaling, concat, sample_action
 from ufo_core.nn.config import LatentAgentConfig
 from ufo_core.protocols import AgentContext
 from ufo_core.train.latent import RolloutLatents, ZBuffer
@@ -143,6 +144,21 @@ class LatentActorCritic:
     def _update_aux_target(self) -> None:
         if self.aux:
             self.nets.aux_critic.update_target(self.cfg.critic_target_tau)
+
+    # ------------------------------------------------------------------ export
+    def export_modules(self) -> dict[str, ExportModule]:
+        """The deployable networks as independent CPU copies (`ufo export` writes them to ONNX): "policy"
+        (the actor's observation keys and z → the deterministic `act`) and "encoder" (the encoder's
+        observation keys → z, as `infer_z("goal")`), each with the observation normalizer inside."""
+        n, cfg, dims = self.nets, self.cfg, self.ctx.obs_dims
+        encoder, keys = self._latent_encoder()
+        return {"policy": PolicyExport(n.normalizer, n.actor, cfg.actor.keys, dims, cfg.z_dim, self.ctx.action_dim),
+                "encoder": EncoderExport(n.normalizer, encoder, keys, dims, cfg.z_dim)}
+
+    def _latent_encoder(self) -> tuple[LatentEncoder, list[str]]:
+        """The network that maps a state's normalised observations to its latent (what `infer_z("goal")`
+        applies) and the observation keys it reads, in order."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 from ufo_core.nn import (
     AuxiliaryCritic,
     Critic,
+    LatentEncoder,
     ObsNormalizer,
     build_actor,
     build_discriminator,
@@ -171,6 +172,9 @@ class FBAgent(LatentActorCritic):
         return [("q_disc", self.cfg.reg_coeff, self.nets.critic)] if self.cpr else []
 
     # ------------------------------------------------------------------ inference
+    def _latent_encoder(self) -> tuple[LatentEncoder, list[str]]:
+        return self.nets.backward_map, self.cfg.backward.keys
+
     def infer_z(self, task: str, data: Any) -> Tensor:
         """Latents for a task. "goal": data = observations of goal states → one z per row. "tracking":
         data = observations of a motion (T frames) → z_t = project(mean B over frames t+1..t+seq) per step

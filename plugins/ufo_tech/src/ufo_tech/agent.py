@@ -23,6 +23,7 @@ from ufo_core.errors import UnsupportedTaskError
 from ufo_core.nn import (
     AuxiliaryCritic,
     Critic,
+    LatentEncoder,
     ObsNormalizer,
     build_actor,
     build_discriminator,
@@ -197,6 +198,9 @@ class TeCHAgent(LatentActorCritic):
         return q, {"q": q.mean().detach()}
 
     # ------------------------------------------------------------------ inference
+    def _latent_encoder(self) -> tuple[LatentEncoder, list[str]]:
+        return self.nets.goal_encoder, self.phi_keys
+
     def infer_z(self, task: str, data: Any) -> Tensor:
         """Latents for a task. "goal": data = observations of goal states → z = φ(s_g) per row. "tracking":
         data = observations of a motion (T frames) → z_t = Σ_{k=0}^{H} w_k φ(s_{t+k}), w_k ∝ γ_w^k, Σ w = 1
