@@ -28,14 +28,17 @@ def _evaluator(run: Path, data: Path | None, settings, *, motion: Path | None = 
     return trained, Evaluator(trained, get_registry().agent(trained.cfg.algo), settings)
 
 
-def _goals(trained, run: Path, goals_file: Path | None, out: Path):
+def _goals(trained, run: Path, goals_file: Path | None, out: Path, *, own_data: bool):
     """The run's goal poses: a given file, else `<run>/goals.json`, else picked now by the documented rule
-    from the training clips and stored there, so that every later evaluation uses the same poses."""
+    from the training clips and stored there, so that every later evaluation uses the same poses. Goals picked
+    from other data (`--data`) go only to the output folder: they are not the run's."""
     from ufo_core.eval.goals import GoalSelection, load_goals, save_goals, select_goals
 
     if goals_file is not None:
         return load_goals(goals_file)
     stored = (run if (run / "checkpoints").is_dir() else trained.checkpoint.parent.parent) / "goals.json"
+    if not own_data:
+        stored = out / "goals.json"
     if stored.is_file():
         return load_goals(stored)
     selection = GoalSelection()
@@ -67,6 +70,8 @@ def evaluate(
                                    help="Also run the untrained and default-pose baselines."),
     domain_rand: bool = typer.Option(False, "--domain-rand", help="Evaluate with the run's domain randomisation."),
     noise: bool = typer.Option(False, "--noise", help="Evaluate with observation noise."),
+    torch_threads: int = typer.Option(1, "--torch-threads", min=1,
+                                      help="PyTorch CPU threads (the simulator's threads share the cores)."),
 ) -> None:
     """Zero-shot evaluation of a trained run: tracking (joint MAE, EMD, falls), goal reaching and reward
     optimisation, against untrained and default-pose baselines; writes eval.json, report.md, plots, videos."""
@@ -74,10 +79,13 @@ def evaluate(
         from ufo_core.sim.video import choose_gl
 
         choose_gl()  # before anything imports mujoco
+    import torch
+
     from ufo_core.errors import ConfigError
     from ufo_core.eval.report import write_report
     from ufo_core.eval.suites import SUITES, EvalSettings
 
+    torch.set_num_threads(torch_threads)
     suites = SUITES if suite == "all" else (suite,)
     if any(s not in SUITES for s in suites):
         raise ConfigError(f"--suite '{suite}' is not one of {', '.join(SUITES)}, all", field="--suite")
@@ -101,7 +109,7 @@ def evaluate(
                           f"{s['falls']}/{s['clips']} falls ({p['seconds']:.1f} s)")
         _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
     if "goal" in suites:
-        results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out))
+        results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out, own_data=data is None))
         for name, p in results["goal"]["policies"].items():
             s = p["summary"]
             console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
@@ -139,8 +147,12 @@ def prompt(
         from ufo_core.sim.video import choose_gl
 
         choose_gl()  # before anything imports mujoco
+    import torch
+
     from ufo_core.errors import ConfigError
     from ufo_core.eval.suites import EvalSettings
+
+    torch.set_num_threads(1)  # one world: one thread, and no contention with the simulator's
 
     given = [k for k, v in (("--reward", reward), ("--goal", goal), ("--motion", motion)) if v]
     if len(given) != 1:

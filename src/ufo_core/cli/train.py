@@ -46,7 +46,7 @@ def train(
         preset = preset or ("paper" if torch.cuda.is_available() else "tiny")
         flags = {"env.backend": backend, "env.num_envs": num_envs, "train.env_steps": env_steps, "train.seed": seed}
         cfg = resolve_run_config(algo=algo, robot=robot, preset=preset, presets=agent_cls.presets(),
-                                 agent_config=agent_cls.Config, data=str(data) if data else None,
+                                 agent_config=agent_cls.Config, data=str(data.resolve()) if data else None,
                                  config_file=config, sets=set_, flags=flags)
         run_dir = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
     agent_cls = get_registry().agent(cfg.algo)

@@ -36,6 +36,9 @@ class TrainConfig(StrictModel):
     max_seconds: float | None = Field(None, gt=0)
     seed: int = 4728
     device: str = "auto"  # "auto": cuda when available, else cpu
+    #: PyTorch CPU threads (None: torch's default, one per core). On a CPU the simulator's threads share the
+    #: cores with the learner's; oversubscribed, small matmuls slow down many-fold, so the tiny presets use 1
+    torch_threads: int | None = Field(None, ge=1)
     tf32: bool = True  # TF32 matmuls on CUDA (the reference's setting)
     #: cap this process's PyTorch GPU memory (e.g. 24 to check that a preset fits a 24 GB card); the
     #: simulator's own buffers (MuJoCo-Warp) are allocated outside PyTorch and are not counted

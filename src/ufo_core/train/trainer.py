@@ -81,6 +81,8 @@ class Trainer:
                 total = torch.cuda.get_device_properties(self.device).total_memory
                 index = self.device.index if self.device.index is not None else torch.cuda.current_device()
                 torch.cuda.set_per_process_memory_fraction(min(1.0, t.gpu_memory_gb * 2**30 / total), index)
+        if t.torch_threads is not None:
+            torch.set_num_threads(t.torch_threads)
         torch.manual_seed(t.seed)
         self.env = env or build_env(cfg, seed=t.seed)
         self.expert = (ExpertMotions(self.env, seed=t.seed + 1, device=self.device)

@@ -52,5 +52,5 @@ PRESETS: dict[str, dict[str, Any]] = {
              "env": {"num_envs": 16, "threads": 2},
              "train": {"env_steps": 20_000, "seed_steps": 2_048, "update_every": 256, "num_updates": 4,
                        "buffer_size": 20_000, "log_every": 1_024, "checkpoint_every": 10_240,
-                       "eval_every": 10_240, "eval_segments": 64}},
+                       "eval_every": 10_240, "eval_segments": 64, "torch_threads": 1}},
 }
