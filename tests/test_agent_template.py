@@ -9,8 +9,6 @@ template is copied before building, because pip builds a local folder in place (
 from __future__ import annotations
 
 import math
-import os
-import shutil
 import subprocess
 import sys
 import tomllib
@@ -20,6 +18,7 @@ import pytest
 import torch
 import yaml
 
+from tests.plugin_install import install_wheel, run_ufo, ufo_command
 from ufo_core.errors import UfoError
 from ufo_core.protocols import Agent
 from ufo_core.registry import get_registry
@@ -40,39 +39,18 @@ SMALL = ["--robot", "g1", "--preset", "tiny", "--num-envs", "4", "--seed", "3",
          "--set", "agent.update_z_every_step=10"]
 
 
-def _command(*args: str, cwd: Path, site: Path | None) -> dict:
-    env = {**os.environ, "UFO_CACHE_DIR": str(cwd / "cache"), "COLUMNS": "200", "OMP_NUM_THREADS": "1",
-           "MKL_NUM_THREADS": "1"}
-    if site is not None:
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
-    return {"args": [sys.executable, "-m", "ufo_core", *args], "cwd": cwd, "env": env, "text": True}
-
-
-def _ufo(*args: str, cwd: Path, site: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(**_command(*args, cwd=cwd, site=site), capture_output=True, timeout=300)
-
-
 @pytest.fixture(scope="module")
 def site(tmp_path_factory) -> Path:
     """The template built into a wheel and installed (not editable) into a folder of its own."""
-    root = tmp_path_factory.mktemp("template")
-    source = root / "ufo-agent-template"
-    shutil.copytree(TEMPLATE, source, ignore=shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__"))
-    pip = [sys.executable, "-m", "pip", "-q", "--disable-pip-version-check"]
-    subprocess.run([*pip[:3], "wheel", *pip[3:], "--no-deps", "--no-build-isolation", "--no-index",
-                    "-w", str(root / "dist"), str(source)], check=True, timeout=300)
-    (wheel,) = (root / "dist").glob("*.whl")
-    subprocess.run([*pip[:3], "install", *pip[3:], "--no-deps", "--no-build-isolation", "--no-index",
-                    "--target", str(root / "site"), str(wheel)], check=True, timeout=300)
-    return root / "site"
+    return install_wheel(TEMPLATE, tmp_path_factory.mktemp("template"))
 
 
 def test_plugins_lists_the_agent_where_the_wheel_is_installed_only(site, tmp_path):
-    bare = _ufo("plugins", cwd=tmp_path)
+    bare = run_ufo("plugins", cwd=tmp_path)
     assert bare.returncode == 0, bare.stderr
     assert DIST not in bare.stdout, f"{DIST} is installed in this environment itself: uninstall it, the test " \
                                     "must see only the wheel it builds"
-    result = _ufo("plugins", cwd=tmp_path, site=site)
+    result = run_ufo("plugins", cwd=tmp_path, site=site)
     assert result.returncode == 0, result.stderr
     line = next(ln for ln in result.stdout.splitlines() if DIST in ln)
     assert f"{DIST} {VERSION}" in line and "ufo_gcsl.plugin" in line and "BROKEN" not in line
@@ -83,15 +61,15 @@ def test_plugins_lists_the_agent_where_the_wheel_is_installed_only(site, tmp_pat
 def trained(site, tmp_path_factory) -> Path:
     """A run trained to 512 env steps and resumed to 768, beside (run concurrently) an unbroken 768-step run."""
     root = tmp_path_factory.mktemp("runs")
-    straight = subprocess.Popen(**_command("train", "--algo", ALGO, "--env-steps", "768", "--out", "straight",
+    straight = subprocess.Popen(**ufo_command("train", "--algo", ALGO, "--env-steps", "768", "--out", "straight",
                                            *SMALL, cwd=root, site=site),
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        first = _ufo("train", "--algo", ALGO, "--env-steps", "512", "--out", "run", *SMALL, cwd=root, site=site)
+        first = run_ufo("train", "--algo", ALGO, "--env-steps", "512", "--out", "run", *SMALL, cwd=root, site=site)
         assert first.returncode == 0, first.stderr + first.stdout
         assert "bc_loss" in first.stdout  # the agent's headline metric is printed per row
         assert [r["env_steps"] for r in read_metrics(root / "run" / "metrics.csv")] == [128, 256, 384, 512]
-        resumed = _ufo("train", "--resume", "run", "--env-steps", "768", cwd=root, site=site)
+        resumed = run_ufo("train", "--resume", "run", "--env-steps", "768", cwd=root, site=site)
         assert resumed.returncode == 0, resumed.stderr + resumed.stdout
         assert "resumed at env step 512" in resumed.stdout
         out, _ = straight.communicate(timeout=300)

@@ -10,9 +10,7 @@ without it, so that no other test sees the robot."""
 
 from __future__ import annotations
 
-import os
 import shutil
-import subprocess
 import sys
 import tomllib
 from pathlib import Path
@@ -23,6 +21,7 @@ import pytest
 import torch
 import yaml
 
+from tests.plugin_install import install_wheel, run_ufo
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.registry import Registry, get_registry
@@ -50,28 +49,10 @@ SMALL = ["--robot", ROBOT, "--preset", "tiny", "--num-envs", "4", "--seed", "3",
          "--set", "agent.update_z_every_step=10"]
 
 
-def _ufo(*args: str, cwd: Path, site: Path | None = None) -> subprocess.CompletedProcess:
-    env = {**os.environ, "UFO_CACHE_DIR": str(cwd / "cache"), "COLUMNS": "200", "OMP_NUM_THREADS": "1",
-           "MKL_NUM_THREADS": "1"}
-    if site is not None:
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
-    return subprocess.run([sys.executable, "-m", "ufo_core", *args], cwd=cwd, env=env, text=True,
-                          capture_output=True, timeout=300)
-
-
 @pytest.fixture(scope="module")
 def site(tmp_path_factory) -> Path:
     """The template built into a wheel and installed (not editable) into a folder of its own."""
-    root = tmp_path_factory.mktemp("robot-template")
-    source = root / "ufo-robot-template"
-    shutil.copytree(TEMPLATE, source, ignore=shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__"))
-    pip = [sys.executable, "-m", "pip", "-q", "--disable-pip-version-check"]
-    subprocess.run([*pip[:3], "wheel", *pip[3:], "--no-deps", "--no-build-isolation", "--no-index",
-                    "-w", str(root / "dist"), str(source)], check=True, timeout=300)
-    (wheel,) = (root / "dist").glob("*.whl")
-    subprocess.run([*pip[:3], "install", *pip[3:], "--no-deps", "--no-build-isolation", "--no-index",
-                    "--target", str(root / "site"), str(wheel)], check=True, timeout=300)
-    return root / "site"
+    return install_wheel(TEMPLATE, tmp_path_factory.mktemp("robot-template"))
 
 
 @pytest.fixture(scope="module")
@@ -94,11 +75,11 @@ def robot(site):
 
 # ---------------------------------------------------------------------------------------------- as a user
 def test_plugins_lists_the_robot_where_the_wheel_is_installed_only(site, tmp_path):
-    bare = _ufo("plugins", cwd=tmp_path)
+    bare = run_ufo("plugins", cwd=tmp_path)
     assert bare.returncode == 0, bare.stderr
     assert DIST not in bare.stdout and ROBOT not in bare.stdout, \
         f"{DIST} is installed in this environment itself: uninstall it, the test must see only the wheel it builds"
-    result = _ufo("plugins", cwd=tmp_path, site=site)
+    result = run_ufo("plugins", cwd=tmp_path, site=site)
     assert result.returncode == 0, result.stderr
     line = next(ln for ln in result.stdout.splitlines() if DIST in ln)
     assert f"{DIST} {VERSION}" in line and f"{PACKAGE}.plugin" in line and "BROKEN" not in line
@@ -106,18 +87,18 @@ def test_plugins_lists_the_robot_where_the_wheel_is_installed_only(site, tmp_pat
 
 
 def test_robot_show_validates_against_the_installed_mjcf_and_sim_info_builds_the_env(site, tmp_path):
-    shown = _ufo("robot", "show", ROBOT, cwd=tmp_path, site=site)
+    shown = run_ufo("robot", "show", ROBOT, cwd=tmp_path, site=site)
     assert shown.returncode == 0, shown.stderr + shown.stdout
     mjcf = site / PACKAGE / "models" / "template_biped.xml"
     assert f"MJCF: {mjcf}" in shown.stdout and "(validated)" in shown.stdout
     assert "left_ankle_pitch_joint" in shown.stdout and "118.435" in shown.stdout  # Kp from armature 0.03
-    info = _ufo("sim", "info", "--robot", ROBOT, "--num-envs", "2", cwd=tmp_path, site=site)
+    info = run_ufo("sim", "info", "--robot", ROBOT, "--num-envs", "2", cwd=tmp_path, site=site)
     assert info.returncode == 0, info.stderr + info.stdout
     assert f"{ROBOT}: nq 28, nv 27, nu 21" in info.stdout and "left_ankle_roll_link" in info.stdout
 
 
 def test_train_fb_tiny_on_the_robot(site, tmp_path):
-    result = _ufo("train", "--algo", "fb", "--env-steps", "256", "--out", "run", *SMALL, cwd=tmp_path, site=site)
+    result = run_ufo("train", "--algo", "fb", "--env-steps", "256", "--out", "run", *SMALL, cwd=tmp_path, site=site)
     assert result.returncode == 0, result.stderr + result.stdout
     run = tmp_path / "run"
     cfg = yaml.safe_load((run / "config.yaml").read_text())
