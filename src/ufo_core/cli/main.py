@@ -7,6 +7,7 @@ import typer
 from ufo_core import __version__
 from ufo_core.cli import data, robot, sim
 from ufo_core.cli.common import err_console
+from ufo_core.cli.deploy import deploy
 from ufo_core.cli.eval import evaluate, prompt
 from ufo_core.cli.export import export
 from ufo_core.cli.plugins import plugins
@@ -27,6 +28,7 @@ app.command("train")(train)
 app.command("eval")(evaluate)
 app.command("prompt")(prompt)
 app.command("export")(export)
+app.command("deploy")(deploy)
 
 
 def _version(value: bool) -> None:

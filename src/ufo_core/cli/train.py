@@ -26,15 +26,31 @@ def train(
     resume: Path = typer.Option(None, "--resume", help="Continue the run in this folder from its latest checkpoint."),
     config: Path = typer.Option(None, "--config", help="Run config YAML/JSON (e.g. a run's config.yaml)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value: key.path=value (repeatable)."),
+    nproc: int = typer.Option(None, "--nproc", min=1, help="Data-parallel processes on this host, one per GPU "
+                                                            "(gloo on the CPU), launched with torchrun; see "
+                                                            "docs/distributed.md for several hosts."),
 ) -> None:
     """Train a latent-conditioned humanoid policy and write a run folder (config, metrics, TensorBoard,
     checkpoints, learning curves)."""
+    import os
+
     import torch
 
     from ufo_core.registry import get_registry
     from ufo_core.train.config import RunConfig, resolve_run_config
+    from ufo_core.train.distributed import Distributed, launch_local
     from ufo_core.train.run_log import STEP
     from ufo_core.train.trainer import Trainer
+
+    if nproc is not None and "RANK" not in os.environ:  # the launcher: torchrun starts the ranks with our args
+        out = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"  # one folder for all
+        options = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,
+                   "--num-envs": num_envs, "--env-steps": env_steps, "--seed": seed, "--resume": resume,
+                   "--config": config}
+        argv = [x for k, v in options.items() if v is not None for x in (k, str(v))]
+        argv += [x for s in set_ for x in ("--set", s)]
+        argv += [] if resume is not None else ["--out", str(out)]
+        raise typer.Exit(launch_local(nproc, ["train", *argv], run_dir=resume or out))
 
     if resume is not None:
         cfg = RunConfig.load(resume / "config.yaml")
@@ -49,15 +65,20 @@ def train(
                                  agent_config=agent_cls.Config, data=str(data.resolve()) if data else None,
                                  config_file=config, sets=set_, flags=flags)
         run_dir = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
+    dist = Distributed.from_env(cfg.train.device, timeout_s=cfg.train.dist_timeout_s)
+    run_dir = Path(dist.broadcast_object(str(run_dir)))  # rank 0's, also when each rank named its own
     agent_cls = get_registry().agent(cfg.algo)
-    console.print(f"[bold]{cfg.algo}[/] on [bold]{cfg.robot}[/], preset {cfg.preset}: {cfg.env.num_envs} worlds, "
-                  f"{cfg.train.env_steps:,} env steps → {run_dir}")
-    trainer = Trainer(cfg, run_dir, agent_cls)
+    say = console.print if dist.is_main else (lambda *a, **kw: None)
+    ranks = f" × {dist.world_size} ranks" if dist.group else ""
+    say(f"[bold]{cfg.algo}[/] on [bold]{cfg.robot}[/], preset {cfg.preset}: {cfg.env.num_envs} worlds{ranks}, "
+        f"{cfg.train.env_steps:,} env steps → {run_dir}")
+    trainer = Trainer(cfg, run_dir, agent_cls, dist=dist)
     if resume is not None:
         exact = trainer.restore(run_dir)
-        console.print(f"resumed at env step {trainer.progress.env_steps:,}" + (
-            "" if exact else " [yellow]without the replay buffer (train.checkpoint_buffer was off): the resumed "
-                             "run refills replay and is not identical to an uninterrupted one[/]"))
+        say(f"resumed at env step {trainer.progress.env_steps:,}" + (
+            "" if exact else " [yellow]without the replay buffer (train.checkpoint_buffer was off, or the world "
+                             "size changed): the resumed run refills replay and is not identical to an "
+                             "uninterrupted one[/]"))
 
     headline = getattr(agent_cls, "headline_metrics", ())
 
@@ -67,5 +88,6 @@ def train(
         console.print(f"{int(row[STEP]):>10,} steps  {row['time/env_steps_per_s']:8.0f} steps/s  "
                       f"{int(row['updates']):>7,} updates  {losses}", highlight=False)
 
-    trainer.run(on_row=show)
-    console.print(f"done: {run_dir}/metrics.csv, {run_dir}/learning_curves.png, checkpoints in {run_dir}/checkpoints")
+    trainer.run(on_row=show if dist.is_main else None)
+    dist.close()
+    say(f"done: {run_dir}/metrics.csv, {run_dir}/learning_curves.png, checkpoints in {run_dir}/checkpoints")

@@ -1,11 +1,26 @@
-"""Named Adam optimizers of an agent, stepped together on one loss (e.g. F and B on the FB loss)."""
+"""Named Adam optimizers of an agent, stepped together on one loss (e.g. F and B on the FB loss).
+
+Every gradient step of every agent goes through `Optimizers.step`, so data-parallel training averages the
+gradients here: `ufo_core.train.distributed` installs a process-wide reducer (a process is one rank, as
+torch.distributed's default group is process-wide), called after backward and before clipping with the
+gradients of the groups being stepped. Without one (a single process) nothing changes.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Sequence
 
 import torch
 from torch import Tensor, nn
+
+GradientReducer = Callable[[Sequence[Tensor]], None]
+_reducer: GradientReducer | None = None
+
+
+def set_gradient_reducer(reducer: GradientReducer | None) -> None:
+    """Install (or remove, None) the function that averages gradients in place across ranks."""
+    global _reducer
+    _reducer = reducer
 
 
 class Optimizers:
@@ -19,6 +34,10 @@ class Optimizers:
         for opt in opts:
             opt.zero_grad(set_to_none=True)
         loss.backward()
+        if _reducer is not None:
+            grads = {id(p): p.grad for opt in opts for group in opt.param_groups for p in group["params"]
+                     if p.grad is not None}
+            _reducer(list(grads.values()))
         for opt in opts:
             if self.clip_grad_norm > 0:
                 params = [p for group in opt.param_groups for p in group["params"]]

@@ -48,6 +48,9 @@ class TrainConfig(StrictModel):
     eval_every: int = Field(3_200_000, ge=0)
     eval_segments: int = Field(1024, ge=1)  # at most this many 10 s segments (worlds), evenly spread
     prioritize: bool = True  # priority = 2^(2·clip(EMD, 0.5, 2)), the reference's "exp" mode
+    #: data-parallel runs (docs/distributed.md): seconds any collective may wait before the job ends with an
+    #: error; it must cover rank 0's longest solo stretch (evaluation plus checkpoint) while the others wait
+    dist_timeout_s: float = Field(1800.0, gt=0)
     tensorboard: bool = True
     wandb: bool = False
     wandb_project: str = "ufo"

@@ -6,6 +6,11 @@ seed phase), stores the transitions, and runs `num_updates` gradient steps for e
 transitions collected (so the update-to-data ratio is independent of the number of worlds). Metrics are
 kept as device tensors and synced once per log row. A checkpoint holds everything the next iteration
 depends on, so a resumed seeded CPU run continues exactly like an uninterrupted one.
+
+Under torchrun every rank runs this loop with its own worlds, replay and seeds (`ufo_core.train.distributed`
+says what crosses ranks). Step counts are global (the sum over ranks): `env_steps`, `log_every`,
+`checkpoint_every`, `eval_every`; per rank: `seed_steps`, `update_every` (each rank runs `num_updates` steps
+per `update_every` of its own transitions) and `buffer_size`. Rank 0 logs, evaluates and commits checkpoints.
 """
 
 from __future__ import annotations
@@ -25,6 +30,15 @@ from ufo_core.errors import UfoError
 from ufo_core.protocols import Agent, AgentContext
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint, save_checkpoint
 from ufo_core.train.config import RunConfig
+from ufo_core.train.distributed import (
+    Distributed,
+    DistributedError,
+    Replicas,
+    priorities_from_rank0,
+    prune_rank_parts,
+    rank_folder,
+    save_rank_part,
+)
 from ufo_core.train.expert import ExpertMotions
 from ufo_core.train.replay import ReplayBuffer
 from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves, read_metrics, write_run_report
@@ -69,11 +83,15 @@ class Progress:
 
 
 class Trainer:
-    def __init__(self, cfg: RunConfig, run_dir: Path, agent_cls: type[Agent], *, env: HumanoidEnv | None = None):
+    def __init__(self, cfg: RunConfig, run_dir: Path, agent_cls: type[Agent], *, env: HumanoidEnv | None = None,
+                 dist: Distributed | None = None):
+        """`dist`: this process's rank (default: a single process, which trains exactly as without one)."""
         self.cfg = cfg
         self.run_dir = run_dir
+        self.dist = dist = dist or Distributed()
         t = cfg.train
-        self.device = resolve_device(t.device)
+        seed = dist.rank_seed(t.seed)
+        self.device = dist.device or resolve_device(t.device)
         if self.device.type == "cuda":
             torch.backends.cuda.matmul.allow_tf32 = t.tf32
             torch.backends.cudnn.allow_tf32 = t.tf32
@@ -83,17 +101,21 @@ class Trainer:
                 torch.cuda.set_per_process_memory_fraction(min(1.0, t.gpu_memory_gb * 2**30 / total), index)
         if t.torch_threads is not None:
             torch.set_num_threads(t.torch_threads)
-        torch.manual_seed(t.seed)
-        self.env = env or build_env(cfg, seed=t.seed)
-        self.expert = (ExpertMotions(self.env, seed=t.seed + 1, device=self.device)
+        torch.manual_seed(seed)
+        self.env = env or build_env(cfg, seed=seed)
+        if dist.group and self.env.device.type == "cuda" and self.env.device != self.device:
+            raise DistributedError(f"rank {dist.rank} trains on {self.device} but its worlds run on {self.env.device}")
+        self.expert = (ExpertMotions(self.env, seed=seed + 1, device=self.device)
                        if self.env.motions is not None else None)
         self.aux_names = tuple(self.env.aux_names)
         self.ctx = AgentContext(obs_dims=self.env.observation_dims, action_dim=self.env.spec.num_joints,
-                                aux_names=self.aux_names, device=self.device, seed=t.seed, expert=self.expert)
+                                aux_names=self.aux_names, device=self.device, seed=seed, expert=self.expert)
         self.agent = agent_cls(agent_cls.Config.from_data(cfg.agent, source="agent"), self.ctx)
+        self.replicas = Replicas(self.agent, dist)
+        self.replicas.broadcast()  # every rank starts from rank 0's networks
         dtype = torch.bfloat16 if t.buffer_dtype == "bfloat16" else torch.float32
         self.replay = ReplayBuffer(t.buffer_size, self.env.num_envs, self.device, dtype=dtype)
-        self.generator = torch.Generator(device=self.device).manual_seed(t.seed + 2)
+        self.generator = torch.Generator(device=self.device).manual_seed(seed + 2)
         self.progress = Progress()
         self.obs: dict[str, torch.Tensor] | None = None
         self._sums: dict[str, torch.Tensor] = {}
@@ -106,7 +128,7 @@ class Trainer:
                 "generator": self.generator.get_state(), "torch_rng": torch.get_rng_state(),
                 "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
                 "env": self.env.state_dict(), "expert": self.expert.state_dict() if self.expert else None,
-                "obs": self.obs}
+                "obs": self.obs, "world_size": self.dist.world_size}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.progress = Progress(int(state["env_steps"]), int(state["updates"]))
@@ -120,33 +142,70 @@ class Trainer:
         self.obs = {k: v.to(self.device) for k, v in state["obs"].items()}
 
     def save(self) -> Path:
-        t = self.cfg.train
+        t, dist = self.cfg.train, self.dist
         parts = {"agent": self.agent.state_dict(), "trainer": self.state_dict()}
         if t.checkpoint_buffer:
             parts["replay"] = self.replay.state_dict()
-        return save_checkpoint(self.run_dir, self.progress.env_steps, parts, config_yaml(self.cfg),
-                               keep=t.keep_checkpoints)
+        if not dist.group:
+            return save_checkpoint(self.run_dir, self.progress.env_steps, parts, config_yaml(self.cfg),
+                                   keep=t.keep_checkpoints)
+        # Ranks > 0 write their own part (agent's own state, trainer, replay) before rank 0 commits.
+        self.replicas.check()
+        if not dist.is_main:
+            parts["agent"] = self.replicas.private(parts["agent"])
+            save_rank_part(self.run_dir, self.progress.env_steps, dist.rank, parts)
+        dist.barrier()
+        final = None
+        if dist.is_main:
+            final = save_checkpoint(self.run_dir, self.progress.env_steps, parts, config_yaml(self.cfg),
+                                    keep=t.keep_checkpoints)
+            prune_rank_parts(self.run_dir)
+        return Path(dist.broadcast_object(final))
 
     def restore(self, checkpoint: Path) -> bool:
-        """Load a checkpoint; returns whether the replay buffer came with it (else the resume is approximate)."""
+        """Load a checkpoint; returns whether the replay buffer came with it (else the resume is approximate).
+
+        Several ranks, same world size as saved: each rank gets its own state back, exactly. Another world
+        size: the agent and rank 0's trainer state are restored, ranks > 0 keep their fresh worlds and their
+        own fresh random streams, and no rank restores replay (so all refill it alike)."""
         checkpoint = resolve_checkpoint(checkpoint)
+        dist = self.dist
         # Agent and trainer state load on the CPU and are copied in: optimizers keep their step counters there.
-        self.agent.load_state_dict(load_part(checkpoint, "agent", "cpu"))
-        self.load_state_dict(load_part(checkpoint, "trainer", "cpu"))
-        replay = load_part(checkpoint, "replay", self.device)
-        if replay is not None:
-            self.replay.load_state_dict(replay)
-        return replay is not None
+        agent, trainer = load_part(checkpoint, "agent", "cpu"), load_part(checkpoint, "trainer", "cpu")
+        same_world = int(trainer.get("world_size", 1)) == dist.world_size
+        own = checkpoint if dist.is_main else rank_folder(checkpoint, dist.rank)
+        if dist.is_main or same_world:
+            if not dist.is_main:
+                if not (own / "trainer.json").is_file():
+                    raise DistributedError(f"{checkpoint} was saved by {dist.world_size} ranks but has no part "
+                                           f"for rank {dist.rank} ({own})")
+                agent, trainer = agent | load_part(own, "agent", "cpu"), load_part(own, "trainer", "cpu")
+            self.agent.load_state_dict(agent)
+            self.load_state_dict(trainer)
+        else:
+            fresh = _clone(self.agent.state_dict())
+            self.agent.load_state_dict(agent)
+            private = self.replicas.private(self.agent.state_dict())
+            self.agent.load_state_dict(agent | {k: fresh[k] for k in private})
+            self.progress = Progress(int(trainer["env_steps"]), int(trainer["updates"]))
+        exact = dist.all_true(same_world and (own / "replay.json").is_file())
+        if exact:
+            self.replay.load_state_dict(load_part(own, "replay", self.device))
+        self.replicas.broadcast()
+        return exact
 
     # ------------------------------------------------------------------ loop
     def run(self, *, on_row=None) -> list[dict[str, float]]:
         """Train until `train.env_steps`; returns the metric rows written by this call."""
-        t, env, dev = self.cfg.train, self.env, self.device
+        t, env, dev, main = self.cfg.train, self.env, self.device, self.dist.is_main
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.cfg.dump(self.run_dir / "config.yaml")
-        log = RunLog(self.run_dir, tensorboard=t.tensorboard, wandb_project=t.wandb_project if t.wandb else None,
-                     resume_step=self.progress.env_steps if self.obs is not None else None,
-                     config=self.cfg.model_dump(mode="json"))
+        log = None
+        if main:
+            self.cfg.dump(self.run_dir / "config.yaml")
+            log = RunLog(self.run_dir, tensorboard=t.tensorboard,
+                         wandb_project=t.wandb_project if t.wandb else None,
+                         resume_step=self.progress.env_steps if self.obs is not None else None,
+                         config=self.cfg.model_dump(mode="json"))
         if self.obs is None:
             self.obs = {k: v.to(dev) for k, v in env.reset().items()}
         written: list[dict[str, float]] = []
@@ -164,27 +223,36 @@ class Trainer:
                     if t.eval_every and _crossed(last_steps, after, t.eval_every) and env.motions is not None:
                         row |= self._evaluate()  # not counted in the throughput of the next row
                     clock, last_steps, last_updates = time.perf_counter(), after, self.progress.updates
-                    log.write(row)
+                    if log is not None:
+                        log.write(row)
                     written.append(row)
                     if on_row:
                         on_row(row)
-                    out_of_time = deadline is not None and time.perf_counter() > deadline
+                    out_of_time = self.dist.any_true(deadline is not None and time.perf_counter() > deadline)
                     if _crossed(before, after, t.checkpoint_every) or after >= t.env_steps or out_of_time:
                         self.save()
-                        plot_learning_curves(log.path, self.run_dir / "learning_curves.png")
+                        if log is not None:
+                            plot_learning_curves(log.path, self.run_dir / "learning_curves.png")
                     if out_of_time:
                         break
         finally:
-            log.close()
-        self._report()
+            if log is not None:
+                log.close()
+        if main:
+            self._report()
         return written
 
     def _evaluate(self) -> dict[str, float]:
         from ufo_core.train.tracking_eval import TrainingEval
 
+        if not self.dist.is_main:  # rank 0 evaluates; every rank samples clips by its priorities
+            self.env.sampler.priorities = priorities_from_rank0(self.dist, self.env.sampler.priorities)
+            return {}
         if self.tracking_eval is None:
             self.tracking_eval = TrainingEval(self.env, self.cfg.train, self.device)
-        return self.tracking_eval(self.agent)
+        row = self.tracking_eval(self.agent)
+        priorities_from_rank0(self.dist, self.env.sampler.priorities)
+        return row
 
     def _report(self) -> None:
         cfg, env = self.cfg, self.env
@@ -218,10 +286,11 @@ class Trainer:
             self._accumulate(f"rollout/{k}", v.mean().to(dev))
         self._accumulate("rollout/root_height", env.backend.state().qpos[:, 2].mean().to(dev))
         self.obs = {k: v.to(dev) for k, v in res.obs.items()}
-        self.progress.env_steps += env.num_envs
+        self.progress.env_steps += env.num_envs * self.dist.world_size
 
     def _update(self, before: int, after: int) -> None:
         t = self.cfg.train
+        before, after = before // self.dist.world_size, after // self.dist.world_size  # this rank's transitions
         # A resume without the replay buffer collects (with the policy) until replay holds seed_steps again.
         if after <= t.seed_steps or len(self.replay) <= min(t.seed_steps, self.replay.capacity // 2) \
                 or t.num_updates == 0:
@@ -230,12 +299,12 @@ class Trainer:
         if rounds <= 0:
             return
         for _ in range(rounds * t.num_updates):
-            metrics = self.agent.update(self.replay)
+            metrics = self.replicas.update(self.replay)
             self.progress.updates += 1
             for k, v in metrics.items():
                 self._accumulate(f"train/{k}", v.detach())
         values = torch.stack([v.float() for v in metrics.values()]) if metrics else torch.zeros(1)
-        if not bool(torch.isfinite(values).all()):
+        if not self.dist.all_true(bool(torch.isfinite(values).all())):
             self._fail_nonfinite(metrics)
 
     def _accumulate(self, key: str, value: torch.Tensor) -> None:
@@ -244,6 +313,11 @@ class Trainer:
 
     def _row(self, seconds: float, steps: int, updates: int) -> dict[str, float]:
         row = {STEP: float(self.progress.env_steps), "updates": float(self.progress.updates)}
+        if self.dist.group:  # the mean over ranks, one collective
+            keys = sorted(self._sums)
+            sums = torch.stack([self._sums[k].double() for k in keys]) if keys else torch.zeros(0)
+            self.dist.mean_([sums])
+            self._sums = dict(zip(keys, sums, strict=True))
         row |= {k: float(v) / self._counts[k] for k, v in self._sums.items()}
         row |= {"time/env_steps_per_s": steps / max(seconds, 1e-9), "time/updates_per_s": updates / max(seconds, 1e-9)}
         if self.device.type == "cuda":
@@ -259,12 +333,23 @@ class Trainer:
                 bad_tensors.append(name)
         report = {"env_steps": self.progress.env_steps, "updates": self.progress.updates,
                   "non_finite_metrics": bad_metrics, "non_finite_tensors": bad_tensors[:50]}
-        path = self.run_dir / "nonfinite.json"
+        path = self.run_dir / ("nonfinite.json" if self.dist.is_main else f"nonfinite_rank{self.dist.rank}.json")
         path.write_text(json.dumps(report, indent=2))
         raise NonFiniteError(
             f"non-finite values after update {self.progress.updates} (env step {self.progress.env_steps}): metrics "
             f"{bad_metrics}, tensors {bad_tensors[:5]}{' ...' if len(bad_tensors) > 5 else ''}. Nothing was "
             f"checkpointed from this state; report: {path}. Lower the learning rates or set train.seed to retry.")
+
+
+def _clone(tree: Any) -> Any:
+    """A copy of a state tree whose tensors no later load can overwrite."""
+    if isinstance(tree, torch.Tensor):
+        return tree.clone()
+    if isinstance(tree, dict):
+        return {k: _clone(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(_clone(v) for v in tree)
+    return tree
 
 
 def _crossed(before: int, after: int, every: int) -> bool:

@@ -1,0 +1,101 @@
+"""`ufo deploy`: run an export through the deploy runtime's node graph against a robot backend (docs/deploy.md)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import typer
+
+from ufo_core.cli.common import console, friendly
+
+MODEL_FILE = "robot_model.npz"
+
+
+def _line(statuses: dict[str, dict], now: float) -> str:
+    parts = []
+    for name in ("source", "encoder", "policy", "robot"):
+        s = statuses.get(name)
+        if s is None or now - s["received"] > 2.0:
+            parts.append(f"[red]{name} silent[/]")
+            continue
+        mode = f" {s['mode']}" if "mode" in s else ""
+        lat = s.get("latency_ms", {})
+        faults = sum(s["faults"].values())
+        parts.append(f"{name}{mode} {s.get('rate_hz', 0):.0f} Hz {lat.get('p50', 0):.1f}/{lat.get('p99', 0):.1f} ms "
+                     f"proc {s['proc_ms']['p50']:.1f} ms" + (f" [yellow]{faults} faults[/]" if faults else ""))
+    return " │ ".join(parts)
+
+
+@friendly
+def deploy(
+    export: Path = typer.Option(..., "--export", help="Export folder (written by `ufo export`)."),
+    target: str = typer.Option("sim", "--target", help="What is driven: sim (MuJoCo in real time); unitree is "
+                                                       "not available yet."),
+    source: str = typer.Option(..., "--source", help="file:MOTION (.npz/.csv), goal:POSES (.npz/.csv) or "
+                                                     "teleop:ADDRESS (a ZeroMQ endpoint publishing FRAME messages)."),
+    robot_model: Path = typer.Option(None, "--robot-model", help=f"Deploy model bundle (default: EXPORT/{MODEL_FILE}"
+                                                                 "; written from the robot spec when missing)."),
+    write_model: bool = typer.Option(False, "--write-model", help="(Re)write the deploy model bundle from the "
+                                                                  "robot spec (needs the full ufo install)."),
+    duration: float = typer.Option(0.0, "--duration", help="Stop after this many seconds (0: until q or Ctrl-C)."),
+    lockstep: bool = typer.Option(False, "--lockstep", help="Deterministic lockstep instead of real time."),
+    base_port: int = typer.Option(5760, "--base-port", help="First of six consecutive TCP ports on 127.0.0.1."),
+    timeout_ms: float = typer.Option(100.0, "--timeout-ms", help="Watchdog timeout of every link."),
+    max_target_step: float = typer.Option(0.5, "--max-target-step", help="Rate limit: largest change of a joint "
+                                                                         "target between two commands (rad)."),
+    limit_margin: float = typer.Option(None, "--limit-margin", help="Accept targets only within the joint range "
+                                                                    "± this (rad; default: the policy's reach)."),
+    fps: float = typer.Option(None, "--fps", help="Frame rate of a CSV motion or goal file."),
+    goal_hold: float = typer.Option(3.0, "--goal-hold", help="Seconds each goal pose is held."),
+    loop: bool = typer.Option(False, "--loop", help="Loop the motion file instead of holding its last frame."),
+) -> None:
+    """Drive the robot with an exported policy: source → encoder → policy → robot nodes, one process each,
+    talking over ZeroMQ. Keys: space or e = e-stop, r = release, q = e-stop and quit."""
+    from ufo_core.deploy.contract import CONTRACT_FILE, Contract
+    from ufo_core.deploy.keyboard import Keyboard
+    from ufo_core.deploy.node import Graph, Timing
+    from ufo_core.deploy.runtime import DeployConfig, Runtime, Supervisor, build_nodes
+    from ufo_core.errors import UfoError
+
+    if target != "sim":
+        raise UfoError(f"--target {target}: only the sim robot exists so far (the Unitree backend is planned)")
+    contract = Contract.read(export / CONTRACT_FILE)
+    model = robot_model or export / MODEL_FILE
+    if write_model or not model.is_file():
+        from ufo_core.deploy.prepare import write_deploy_model
+
+        write_deploy_model(contract, model)
+        console.print(f"wrote the deploy model of robot '{contract.robot.name}' → {model}")
+    cfg = DeployConfig(export=export, model=model, source=source, graph=Graph.tcp(base_port=base_port),
+                       timing=Timing(timeout_s=timeout_ms / 1000, max_age_s=timeout_ms / 2000, lockstep=lockstep),
+                       max_step=max_target_step, limit_margin=limit_margin, fps=fps, goal_hold_s=goal_hold, loop=loop)
+    nodes = build_nodes(cfg)
+    supervisor = Supervisor(cfg.graph)
+    keyboard = Keyboard(sys.stdin.fileno(), supervisor.send) if sys.stdin.isatty() else None
+    runtime = Runtime(nodes, processes=True)
+    from rich.live import Live
+
+    start = time.monotonic()
+    runtime.start()
+    try:
+        with Live(console=console, refresh_per_second=4, transient=False) as live:
+            while not (keyboard and keyboard.quit) and not (duration and time.monotonic() - start > duration):
+                statuses = supervisor.poll(0.1)
+                if keyboard:
+                    keyboard.poll()
+                live.update(_line(statuses, time.monotonic()))
+                if runtime.dead():
+                    console.print(f"[red]node process ended: {', '.join(runtime.dead())}[/]")
+                    break
+    except KeyboardInterrupt:
+        supervisor.send("estop", by="Ctrl-C")
+    finally:
+        runtime.stop()
+        if keyboard:
+            keyboard.close()
+        supervisor.close()
+    for name, status in supervisor.statuses.items():
+        if status["faults"]:
+            console.print(f"{name} faults: {status['faults']}")

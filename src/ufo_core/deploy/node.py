@@ -1,0 +1,115 @@
+"""What every deploy node shares: the graph's addresses, a run loop that stops on an event, and a status
+message (rates, latencies, faults) published twice a second for `ufo deploy`'s status line.
+
+A node is configured in its constructor (plain, picklable values) and opens its sockets in `run`, so the same
+object runs in a thread (tests) or in its own process (`ufo deploy`, `multiprocessing` spawn).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ufo_core.deploy.faults import FaultLog
+from ufo_core.deploy.link import Publisher
+from ufo_core.deploy.wire import MsgType
+
+STATUS_EVERY_S = 0.5
+
+
+class StopEvent(Protocol):
+    def is_set(self) -> bool: ...
+
+
+@dataclass(frozen=True)
+class Graph:
+    """ZeroMQ endpoints of the node graph. Each data link is bound by its publisher; `control` is bound by
+    the robot (any number of senders connect: keyboard, tools, tests) and `status` by the supervisor."""
+
+    frames: str
+    latent: str
+    state: str
+    command: str
+    control: str
+    status: str
+
+    @classmethod
+    def tcp(cls, host: str = "127.0.0.1", base_port: int = 5760) -> Graph:
+        names = ("frames", "latent", "state", "command", "control", "status")
+        return cls(**{n: f"tcp://{host}:{base_port + i}" for i, n in enumerate(names)})
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Watchdog and staleness settings shared by the nodes (seconds)."""
+
+    timeout_s: float = 0.1  # a link without a valid message for this long is dead
+    max_age_s: float = 0.05  # a message older than this on arrival is stale
+    lockstep: bool = False  # the robot waits for each step's command (deterministic; not real time)
+    lockstep_timeout_s: float = 5.0  # how long a lockstep robot waits before it damps
+
+
+class Node:
+    name = "node"
+
+    def __init__(self, graph: Graph, timing: Timing):
+        self.graph, self.timing = graph, timing
+        self.faults = FaultLog(self.name)
+        self.proc_s: list[float] = []  # processing time per handled input (receive → send)
+        self._status: Publisher | None = None
+        self._next_status = 0.0
+        self.ready = threading.Event()  # set once the sockets are open (for in-thread use)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """For a node process: the configuration only (the fault log and events are made anew there)."""
+        return {k: v for k, v in self.__dict__.items() if k not in ("faults", "ready")}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.faults, self.ready = FaultLog(self.name), threading.Event()
+
+    def run(self, stop: StopEvent) -> None:
+        self._status = Publisher(self.graph.status, bind=False)
+        try:
+            self.setup()
+            self.ready.set()
+            while not stop.is_set():
+                self.step()
+                self._maybe_status()
+        finally:
+            self.teardown()
+            self._status.close()
+
+    def setup(self) -> None:
+        raise NotImplementedError
+
+    def step(self) -> None:
+        """One pass of the node's loop; it must return within a few milliseconds so that stop is seen."""
+        raise NotImplementedError
+
+    def teardown(self) -> None:
+        raise NotImplementedError
+
+    def status(self) -> dict[str, Any]:
+        """This node's part of the status message (rates, latencies, mode)."""
+        return {}
+
+    def record_processing(self, seconds: float) -> None:
+        self.proc_s.append(seconds)
+        if len(self.proc_s) > 400:
+            del self.proc_s[:200]
+
+    def _maybe_status(self) -> None:
+        now = time.monotonic()
+        if now < self._next_status:
+            return
+        self._next_status = now + STATUS_EVERY_S
+        proc = np.asarray(self.proc_s[-200:]) * 1000.0
+        text = {"node": self.name, "faults": self.faults.summary(), **self.status(),
+                "proc_ms": {"p50": float(np.percentile(proc, 50)) if proc.size else 0.0,
+                            "p99": float(np.percentile(proc, 99)) if proc.size else 0.0}}
+        self._status.send(MsgType.STATUS, text=text)

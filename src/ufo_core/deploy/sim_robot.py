@@ -1,0 +1,94 @@
+"""The simulated robot backend: MuJoCo stepping the deploy model at the contract's physics rate with the
+training PD (Kp, Kd and effort limits of the contract, in the model's actuators), pushes injectable.
+
+It is the `Backend` the robot node drives; a hardware backend offers the same methods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+from ufo_core.deploy.contract import Contract
+from ufo_core.deploy.robot_model import DeployModel
+
+
+class Backend(Protocol):
+    decimation: int  # physics (or low-level) ticks per control step
+    tick_s: float
+
+    def state(self) -> dict[str, np.ndarray]: ...
+    def command(self, targets: np.ndarray) -> None: ...
+    def damp(self) -> None: ...
+    def advance(self) -> None: ...
+    def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None: ...
+
+
+@dataclass
+class SimRobot:
+    """MuJoCo at `physics_hz` from the default standing pose (or `qpos`/`qvel`). With `record`, every target
+    it receives and every control step's qpos are kept (tests)."""
+
+    model: DeployModel
+    record: bool = False
+    qpos: np.ndarray | None = None
+    qvel: np.ndarray | None = None
+    received: list[tuple[float, np.ndarray | None]] = field(default_factory=list)  # (sim time, targets | None=damp)
+    trajectory: list[np.ndarray] = field(default_factory=list)  # qpos when each command arrived
+
+    def __post_init__(self) -> None:
+        c, m = self.model.contract, self.model.model
+        self.data = mujoco.MjData(m)
+        self.data.qpos[:] = self.model.default_qpos if self.qpos is None else self.qpos
+        if self.qvel is not None:
+            self.data.qvel[:] = self.qvel
+        self.kp, self.kd = np.asarray(c.robot.kp), np.asarray(c.robot.kd)
+        self.decimation = round(c.control.physics_hz / c.control.control_hz)
+        self.tick_s = 1.0 / c.control.physics_hz
+        self._gain = m.actuator_gainprm[self.model.actuators, 0].copy()
+        self._bias = m.actuator_biasprm[self.model.actuators, :3].copy()
+        self.data.ctrl[self.model.actuators] = np.asarray(c.robot.default_pos)  # hold the default pose
+        mujoco.mj_forward(m, self.data)
+
+    @classmethod
+    def open(cls, model_path: str | Path, contract_path: str | Path, record: bool = False) -> SimRobot:
+        """From files (picklable arguments, for a node process)."""
+        return cls(DeployModel(model_path, Contract.read(contract_path)), record=record)
+
+    def state(self) -> dict[str, np.ndarray]:
+        d, mdl = self.data, self.model
+        return {"joint_pos": d.qpos[mdl.qpos_addr].copy(), "joint_vel": d.qvel[mdl.dof_addr].copy(),
+                "root_quat": d.qpos[3:7].copy(), "base_ang_vel": d.qvel[3:6].copy(),  # free joint: local frame
+                "root_pos": d.qpos[:3].copy()}
+
+    def command(self, targets: np.ndarray) -> None:
+        self._set_pd(self._gain, self._bias)
+        self.data.ctrl[self.model.actuators] = targets
+        if self.record:
+            self.received.append((self.data.time, np.array(targets)))
+            self.trajectory.append(self.data.qpos.copy())
+
+    def damp(self) -> None:
+        """Kp = 0, Kd as trained, target velocity 0: τ = −Kd·q̇."""
+        self._set_pd(np.zeros_like(self._gain), np.stack([0 * self.kd, 0 * self.kd, -self.kd], axis=-1))
+        if self.record:
+            self.received.append((self.data.time, None))
+
+    def _set_pd(self, gain: np.ndarray, bias: np.ndarray) -> None:
+        m = self.model.model
+        m.actuator_gainprm[self.model.actuators, 0] = gain
+        m.actuator_biasprm[self.model.actuators, :3] = bias
+
+    def advance(self) -> None:
+        mujoco.mj_step(self.model.model, self.data)
+
+    def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None:
+        """A push as in training: a velocity change of the root, linear (world frame, x and y) and angular
+        (root frame)."""
+        self.data.qvel[:2] += np.asarray(lin_vel, dtype=np.float64)[:2]
+        self.data.qvel[3:6] += np.asarray(ang_vel, dtype=np.float64)
+        mujoco.mj_forward(self.model.model, self.data)
