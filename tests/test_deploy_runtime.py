@@ -148,7 +148,10 @@ def in_process_rollout(setup, steps: int) -> tuple[list[np.ndarray], list[np.nda
 def test_end_to_end_lockstep_matches_in_process_rollout(setup):
     graph = free_graph()
     cfg = DeployConfig(export=setup.export, model=setup.model, source=f"file:{setup.motion}", graph=graph,
-                       timing=Timing(lockstep=True), max_step=100.0, record=True)
+                       # lockstep is deterministic: wide staleness and timeouts so that a loaded CI machine
+                       # (slow, not faulty) never trips them
+                       timing=Timing(lockstep=True, timeout_s=5.0, max_age_s=5.0, lockstep_timeout_s=30.0),
+                       max_step=100.0, record=True)
     nodes = build_nodes(cfg)
     robot = nodes[0]
     latents = []
@@ -156,7 +159,7 @@ def test_end_to_end_lockstep_matches_in_process_rollout(setup):
     spy.setsockopt(zmq.SUBSCRIBE, b"")
     spy.connect(graph.latent)
     with Runtime(nodes, processes=False):
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 240
         while robot.step_index < E2E_STEPS and time.monotonic() < deadline:
             if spy.poll(50):
                 latents.append(decode(spy.recv()))
