@@ -174,7 +174,7 @@ def one_host(tmp_path_factory) -> Path:
 def test_two_rank_run_writes_rank_parts_and_checks_replicas(one_host: Path):
     rows = read_metrics(one_host / "metrics.csv")
     assert [int(r["env_steps"]) for r in rows] == [64, 128, 192, 256, 320, 384]  # global: 2 ranks × 4 worlds
-    assert rows[-1]["updates"] == 5  # per rank: 1 update per 32 of its own transitions after 64 seed steps
+    assert rows[-1]["updates"] == 4  # per rank: 1 per 32 of its own 192 transitions after its 64 seed steps
     latest = resolve_checkpoint(one_host)
     part = latest.parent / "ranks" / latest.name / "rank1"
     assert {p.name for p in part.iterdir()} >= {"agent.json", "trainer.json", "replay.json"}

@@ -233,6 +233,22 @@ class Replicas:
         self.modules = _unique(v for v in vars(agent).values() if isinstance(v, nn.Module))
         self.optimizers = _unique(o for v in vars(agent).values() for o in _optimizers_of(v))
         self.float_buffers = _unique(b for m in self.modules for b in m.buffers() if b.is_floating_point())
+        if ctx.group and ctx.world_size > 1:
+            self._check_coverage(agent)
+
+    def _check_coverage(self, agent: Any) -> None:
+        """Refuse an agent whose training would silently differ across ranks: a torch optimizer outside
+        `Optimizers` (its gradients would not be averaged) or optimized parameters outside the modules found
+        (they would not be broadcast)."""
+        if any(isinstance(v, torch.optim.Optimizer) for v in vars(agent).values()):
+            raise DistributedError(f"{type(agent).__name__} steps a torch optimizer of its own: data-parallel "
+                                   "training averages gradients in ufo_core.nn.Optimizers; use it instead")
+        known = {id(p) for m in self.modules for p in m.parameters()}
+        stray = [p for o in self.optimizers for g in o.param_groups for p in g["params"] if id(p) not in known]
+        if stray:
+            raise DistributedError(f"{type(agent).__name__} optimizes {len(stray)} parameter(s) outside the modules "
+                                   "it holds as attributes, which rank 0 could not broadcast: keep every network "
+                                   "in an nn.Module attribute of the agent")
 
     def tensors(self) -> list[Tensor]:
         """Every replicated tensor, in an order that is the same on every rank."""
