@@ -3,14 +3,14 @@
 The agent is the plugin's own `TeCHAgent` (no discriminator, auxiliary critic or expert data), with small
 networks set through `TeCHConfig`; it learns only through `TeCHAgent.update` on replay buffers of random walks.
 What it should learn is known in closed form here: the temporal distance between two cells is their shortest-path
-(Manhattan) distance, and a goal is reached or not by following the actor's greedy move in each cell.
+(Manhattan) distance, and whether a goal is reached follows from the actor's greedy move in each cell.
 
 * The goal encoder φ, trained by TLDR's constrained objective in the unprojected ("free") geometry, orders state
   pairs like the true distances: Spearman's ρ between ||φ(s) − φ(g)|| and the shortest-path distance over all
   630 pairs of cells is ≥ 0.9. (The best a Euclidean embedding can do is the flat grid, ρ = 0.974: Euclidean
   distance is not monotone in Manhattan distance.)
 * With z = infer_z("goal", g) = φ(g), the actor's greedy policy, followed exactly, reaches g within
-  2·d(s, g) + 2 steps from ≥ 90 % of start cells s over held-out goals g.
+  2·d(s, g) + 2 steps for ≥ 90 % of the (start, goal) pairs over held-out goals g and all other start cells s.
 * The reference's projected form ("sphere") and "future" pseudo-goals are only reported (printed and recorded
   as test properties), not asserted.
 
@@ -18,9 +18,9 @@ Each asserted check is also run on an untrained agent of the same initialisation
 
 The MDP. Cells s = 6·row + col, observed one-hot (36 wide; the agent's normalizer rescales it). Four moves (up,
 down, left, right); a move into a wall stays put. The action is continuous, a ∈ (−1, 1)², and moves along the
-axis of the larger |a_i|, in its sign's direction (a 2-D action whose saturated corners still name one move; a
-5-wide argmax action, as in the FB test, left the actor with near-ties between two saturated coordinates and
-lost ~10 points here). Data: 64 walkers × 300 steps of uniformly random moves in episodes of 100 steps, each
+axis of the larger |a_i|, in its sign's direction: a 2-D action whose saturated corners still name one move (a
+5-wide argmax action, as in the FB test, left the actor near-ties between two saturated coordinates and was
+markedly less reliable). Data: 64 walkers × 300 steps of uniformly random moves in episodes of 100 steps, each
 starting in a random cell; half of the stored actions are the move's canonical action (±0.7 on its axis) plus
 noise, half uniform in the box, so that the critic sees the whole box the actor can reach.
 
@@ -29,27 +29,35 @@ Training, in the agent's two phases (`te_pretrain_env_steps` is compared with le
 1. TE-only pretraining: 600 updates on a buffer one vector step short of the threshold (the walks without
    their last step): only φ and λ learn, with in-batch pseudo-goals (TLDR's and the reference's: another
    sample's next state, i.e. a random buffer cell). "future" pseudo-goals (s_{t+k}, k geometric with mean 10)
-   order pairs far worse here (ρ ≈ 0.7-0.8): a random walk moves ≈ √k cells in k steps, so pairs more than a
-   few cells apart are never pushed apart and the embedding folds.
-2. RL: 2000 updates on the full buffer, whose stored rollout latents are φ(g) of *training* goals g (one per
-   walker, redrawn every 10 steps: rollouts commanded with goal latents from a z buffer, acting by the random
+   order pairs worse here (ρ 0.74-0.88 over seven seeds): a random walk moves ≈ √k cells in k steps, so cells
+   more than a few apart are rarely pushed apart and the embedding folds.
+2. RL: 1500 updates on the full buffer, whose stored rollout latents are φ(g) of *training* goals g (one per
+   walker, redrawn every 10 steps: rollouts commanded with goal latents from a z buffer but acting by the random
    walk, since TeCH learns off-policy), relabeled with probability 0.3 to random sphere latents (the agent's
-   mixture with `train_goal_ratio` = 0). φ is frozen here (`te_during_rl` = false) so the stored latents stay
+   mixture with `train_goal_ratio` = 0). φ is frozen here (`te_during_rl` = false), so the stored latents stay
    those of the encoder that is evaluated.
 
-"Held-out" goals: 9 cells, (row + 2·col) mod 4 = 1, three on the bottom edge and none adjacent to another,
-are never a training latent: the agent's own goal latents (`train_goal_ratio`, φ of random buffer states,
-which would include every cell) are off, and the stored latents use the other 27 cells only. Each held-out cell
-still appears as a state and as a TE pseudo-goal, so φ knows it; what is new is only z = φ(g) for the actor
-and critic, which must interpolate between the latents of the goal's neighbours. That is the hard part: at a
-neighbour n of g, the latents seen were φ(n) (stay-like) and φ of cells beyond g (move), and φ(g) lies between.
+Held-out goals: the 9 cells with (row + 2·col) mod 4 = 1 (five on the border, no two adjacent) are never a
+training latent. The agent's own goal latents (`train_goal_ratio`: φ of random buffer states, which would
+include every cell) are off, and the stored latents use the other 27 cells only. Each held-out cell still
+appears as a state and as a TE pseudo-goal, so φ knows it; what is new is z = φ(g) for the actor and critic,
+which must interpolate between the latents of the goal's neighbours. That is the hard part: at a neighbour n of
+g the latents seen were φ(n) (stay, i.e. a wall move on the border) and φ of cells beyond g (move), and φ(g)
+lies between them. Where it fails, it is that: the actor keeps the wall move at a border neighbour of g.
 
-Scale: φ 64 wide, actor and critic (one member) 64 wide with one residual block, z_dim 4, batch 512, γ = 0.5
-(the progress reward ||z − φ(s)|| − ||z − φ(s')|| telescopes, so with a good φ a short horizon suffices; a
-wrong move next to the goal costs ∝ 1 − γ, and γ ≥ 0.7 made those near-ties the actor's main error). One
-thread; the module takes ≈ 60-90 s of CPU. Seven seeds (0-6) gave Spearman 0.94-0.96 (free, in-batch),
-held-out goal success 0.92-0.98 (this seed TODO), training goals 0.90-0.99, and the exact optimal policy of the
-learned φ's progress reward reaches every goal; the untrained agent TODO.
+Scale: φ 64 wide, actor and critic (one member) 64 wide with one residual block, z_dim 4, batch 512, γ = 0.2.
+The progress reward ||z − φ(s)|| − ||z − φ(s')|| telescopes, so with a good φ a short horizon suffices (the
+exact optimal policy of the learned φ's reward reaches every goal), and a wrong move next to the goal costs
+∝ 1 − γ: γ = 0.5 was less reliable, 0.7-0.9 much worse. One thread, ≈ 65 s for the module (half of it the
+reported sphere run).
+
+Seven seeds (0-6), free geometry, in-batch pseudo-goals: ρ 0.955-0.959 (this seed 0.956); held-out goal
+reaching 0.943-1.000 for six seeds (this one 0.965) and 0.813 for seed 6, training goals 0.96-0.99; the
+untrained agent ρ −0.06-0.13 and held-out 0.03-0.15. Reported forms: sphere with in-batch goals (seeds 0-3) ρ
+0.67-0.75, actor held-out 0.55-0.76, its φ's optimal policy 0.73-0.80; a one-step latent distance is ≈ 1.3 of
+the sphere's diameter 4, so distances saturate after ~2-3 steps, as the dossier predicts. Free with future goals
+ρ 0.74-0.88 (TE only; trained through RL, seed 0 reached 0.49 of held-out pairs); sphere with future goals ρ ≈ 0
+(−0.04-0.04), its optimal policy 0.34-0.42.
 """
 
 from __future__ import annotations
@@ -73,10 +81,10 @@ S = SIDE * SIDE
 MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))  # up, down, left, right (row, col)
 A = len(MOVES)
 Z_DIM = 4
-GAMMA = 0.5
+GAMMA = 0.2
 WALKERS, STEPS, EPISODE = 64, 300, 100
 LABEL_EVERY = 10  # steps between redraws of a walker's stored goal latent
-TE_UPDATES, RL_UPDATES = 600, 2000
+TE_UPDATES, RL_UPDATES = 600, 1500
 SEED = 0
 
 EYE = torch.eye(S)
@@ -133,8 +141,8 @@ def _config(geometry: str = "free", pseudo_goals: str = "in_batch") -> TeCHConfi
         # than at the reference's 3000, which would take thousands of dual steps to come down
         "lr_goal_encoder": 1e-3, "lr_dual": 1e-2, "dual_lam_init": 10.0,
         "te_pretrain_env_steps": WALKERS * STEPS, "te_during_rl": False,
-        # RL: wide target/actor-loss noise (0.7 beat 0.2-0.5 and 1.0), mean of the critic (no pessimism)
-        "lr_actor": 1e-3, "lr_critic": 3e-3, "critic_target_tau": 0.01, "actor_std": 0.7, "stddev_clip": 1.0,
+        # RL: wide target/actor-loss noise (0.7 beat 0.2-0.5 and 1.0 in tuning), the critic's mean (no pessimism)
+        "lr_actor": 1e-3, "lr_critic": 3e-3, "critic_target_tau": 0.05, "actor_std": 0.7, "stddev_clip": 1.0,
         "actor_pessimism": 0.0, "critic_pessimism": 0.0,
         # latents: the stored (training-goal) latents, 30 % relabeled to random sphere points, no φ(buffer) goals
         "train_goal_ratio": 0.0, "relabel_ratio": 0.3,
@@ -169,8 +177,7 @@ def _collect(seed: int, steps: int, latents: Callable[[], torch.Tensor] | None =
         replay.add({"obs/state": EYE[cell], "action": action, "z": z,
                     "terminated": torch.zeros(WALKERS, dtype=torch.bool)}, done)
         cell = nxt[cell, decode(action)]
-        restart = torch.randint(S, (WALKERS,), generator=g)  # drawn every step, so prefixes stay identical
-        cell = torch.where(done, restart, cell)
+        cell = torch.where(done, torch.randint(S, (WALKERS,), generator=g), cell)  # next episode's start
     return replay
 
 
