@@ -31,6 +31,7 @@ import pytest
 import torch
 import zmq
 
+from tests.import_blocker import UFO_TRAINING, blocking
 from ufo_core.deploy.encoder_node import FrameEncoder, load_encoder
 from ufo_core.deploy.keyboard import Keyboard
 from ufo_core.deploy.link import context
@@ -464,16 +465,8 @@ def test_numpy_observations_and_sim_robot_match_the_training_environment(setup):
         np.testing.assert_allclose(seen[k], reference[k][0].numpy(), atol=2e-4, err_msg=k)
 
 
-NO_TORCH = """
-import importlib.abc, sys, time
-BLOCKED = ("torch", "pydantic", "yaml", "scipy", "ufo_core.train", "ufo_core.nn", "ufo_core.env", "ufo_core.export",
-           "ufo_core.config", "ufo_core.robot", "ufo_core.sim", "ufo_core.eval", "ufo_core.registry", "ufo_fb",
-           "ufo_tech")
-class Blocker(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path=None, target=None):
-        if any(name == b or name.startswith(b + ".") for b in BLOCKED):
-            raise ImportError("blocked: " + name)
-sys.meta_path.insert(0, Blocker())
+NO_TORCH = blocking("torch", "pydantic", "yaml", "scipy", "ufo_core.registry", *UFO_TRAINING) + """
+import time
 from pathlib import Path
 from ufo_core.deploy.node import Graph, Timing
 from ufo_core.deploy.runtime import DeployConfig, Runtime, build_nodes

@@ -21,6 +21,7 @@ import torch
 from safetensors import safe_open
 from typer.testing import CliRunner
 
+from tests.import_blocker import UFO_TRAINING, blocking
 from ufo_core.cli.main import app
 from ufo_core.deploy.contract import CONTRACT_FILE, METADATA_KEY, Contract, ContractError
 from ufo_core.deploy.onnx_policy import load_export
@@ -311,17 +312,9 @@ def test_cli_export(fb, tmp_path):
 
 #: Run in a fresh interpreter where torch, pydantic, PyYAML, SciPy and ufo's training, model and env code
 #: cannot be imported: load the export (checked against a plain robot description) and run both networks.
-NO_TORCH = """
-import importlib.abc, json, sys
+NO_TORCH = blocking("torch", "pydantic", "yaml", "scipy", "mujoco", *UFO_TRAINING) + """
+import json
 from types import SimpleNamespace
-BLOCKED = ("torch", "pydantic", "yaml", "scipy", "mujoco", "ufo_core.train", "ufo_core.nn", "ufo_core.env",
-           "ufo_core.export", "ufo_core.config", "ufo_core.robot", "ufo_core.sim", "ufo_core.eval", "ufo_fb",
-           "ufo_tech")
-class Blocker(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path=None, target=None):
-        if any(name == b or name.startswith(b + ".") for b in BLOCKED):
-            raise ImportError("blocked: " + name)
-sys.meta_path.insert(0, Blocker())
 import numpy as np
 from ufo_core.deploy.onnx_policy import load_export
 folder, inputs = sys.argv[1], np.load(sys.argv[2])
