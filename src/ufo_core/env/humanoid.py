@@ -209,11 +209,19 @@ class HumanoidEnv:
     def _default_state(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         return self.default_qpos.expand(n, -1).clone(), torch.zeros(n, self.sim.model.nv, device=self.device)
 
+    def frame_qpos(self, f: torch.Tensor) -> torch.Tensor:
+        """Generalised positions (…, nq) of motion frames `f` (flat indices into `motions`) in the model's
+        qpos layout: reset states, and the reference that evaluation scores and renders."""
+        m = self.motions
+        qpos = self.default_qpos.expand(*f.shape, -1).clone()
+        qpos[..., :3], qpos[..., 3:7] = m.root_pos[f], m.root_quat[f]
+        qpos[..., self.qpos_addr] = m.joint_pos[f]
+        return qpos
+
     def _frame_state(self, qpos: torch.Tensor, qvel: torch.Tensor, f: torch.Tensor) -> None:
         """Write motion frames `f` into the (k, nq) / (k, nv) state rows."""
         m = self.motions
-        qpos[:, :3], qpos[:, 3:7] = m.root_pos[f], m.root_quat[f]
-        qpos[:, self.qpos_addr] = m.joint_pos[f]
+        qpos[:] = self.frame_qpos(f)
         qvel[:, :3] = m.root_lin_vel[f]
         qvel[:, 3:6] = quat.rotate_inverse(m.root_quat[f], m.root_ang_vel[f])  # free joint: local frame
         qvel[:, self.dof_addr] = m.joint_vel[f]

@@ -115,12 +115,3 @@ def tracking_latents(agent: Agent, env: HumanoidEnv, flat: Tensor, lengths: Tens
         z = agent.infer_z("tracking", {k: v.to(device) for k, v in obs.items()})[: n - 1]
         out.append(torch.cat([z, z[-1:].expand(flat.shape[1] - n, -1)]))
     return torch.stack(out)
-
-
-def reference_qpos(env: HumanoidEnv, flat: Tensor) -> Tensor:
-    """Generalised positions (…, nq) of motion frames, in the model's qpos layout (for metrics and video)."""
-    m = env.motions
-    qpos = env.default_qpos.expand(*flat.shape, -1).clone()
-    qpos[..., :3], qpos[..., 3:7] = m.root_pos[flat], m.root_quat[flat]
-    qpos[..., env.qpos_addr] = m.joint_pos[flat]
-    return qpos

@@ -26,7 +26,6 @@ from ufo_core.eval.episodes import (
     agent_policy,
     cut_segments,
     default_pose_policy,
-    reference_qpos,
     run_episodes,
     segment_frames,
     tracking_latents,
@@ -91,7 +90,7 @@ class TrackingEpisodes:
         self.env: HumanoidEnv = make_env(len(segments), self.steps, clips)
         self.flat, lengths = segment_frames(self.env, segments)
         self.lengths = lengths.cpu()
-        self.reference = reference_qpos(self.env, self.flat).cpu()
+        self.reference = self.env.frame_qpos(self.flat).cpu()
         self.labels = {"clips": [f"{clips[g.clip].clip.name}@{g.start}" for g in segments],
                        "datasets": [clips[g.clip].dataset for g in segments],
                        "splits": [clips[g.clip].split for g in segments]}
@@ -198,7 +197,7 @@ class Evaluator:
             out["policies"][name] = {"summary": metrics.aggregate_goals(results),
                                      "episodes": [r.to_dict() for r in results], "seconds": rollout.seconds}
             if name == "trained":
-                held = reference_qpos(env, goal_flat).cpu()[:, None].expand_as(rollout.qpos)
+                held = env.frame_qpos(goal_flat).cpu()[:, None].expand_as(rollout.qpos)
                 recording = Recording(labels, rollout.qpos, held, torch.full((len(goals),), s.goal_steps + 1),
                                       torch.tensor([r.errors for r in results]))
         return out, recording
