@@ -73,6 +73,10 @@ class AgentContext:
     device: torch.device
     seed: int
     expert: ExpertMotions | None  # expert windows, when a motion library is loaded
+    #: record each update as a CUDA graph (`ufo_core.train.cuda_graph`); an agent may ignore it
+    cuda_graphs: bool = False
+    #: the networks' hidden-layer precision (`ufo_core.nn.precision`); None: float32; an agent may ignore it
+    compute_dtype: torch.dtype | None = None
 
 
 @runtime_checkable

@@ -293,14 +293,6 @@ class HumanoidEnv:
                 "privileged_state": ob.privileged_state(*self._bodies(state))}
 
     def reference_observations(self, flat_index: torch.Tensor, *, still: bool = False) -> dict[str, torch.Tensor]:
-        """Observations of motion frames in the env layout (no noise, no history, last_action 0, joint
-        positions relative to the nominal default pose): expert batches and inference targets. `still` zeroes
-        every velocity: a goal pose is a state to hold, not one passing through (the reference's goals too)."""
-        m, f = self.motions, flat_index
-        speed = 0.0 if still else 1.0
-        terms = ob.proprio_terms(m.joint_pos[f] - self.default_pos, speed * m.joint_vel[f], m.root_quat[f],
-                                 speed * quat.rotate_inverse(m.root_quat[f], m.root_ang_vel[f]))
-        return {"state": ob.state_vector(terms),
-                "last_action": torch.zeros(f.numel(), self.spec.num_joints, device=self.device),
-                "privileged_state": ob.privileged_state(m.body_pos[f], m.body_quat[f], speed * m.body_lin_vel[f],
-                                                        speed * m.body_ang_vel[f])}
+        """Observations of motion frames in the env layout: expert batches and inference targets
+        (`MotionStates.observations`)."""
+        return self.motions.observations(flat_index, self.default_pos, still=still)

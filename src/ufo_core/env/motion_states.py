@@ -6,12 +6,14 @@ offsets and lengths, so a batch of (clip, frame) draws is one gather.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import torch
 
 from ufo_core import rotations
+from ufo_core.env import observations as ob
+from ufo_core.env import quat
 from ufo_core.motion.library import LibraryClip
 
 
@@ -56,3 +58,21 @@ class MotionStates:
 
     def flat_index(self, clip_ids: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
         return self.start[clip_ids] + frames.clamp(max=self.length[clip_ids] - 1)
+
+    def to(self, device: torch.device) -> MotionStates:
+        """A copy on `device`: the learner keeps one when the simulator runs elsewhere, so that expert batches
+        are gathered where they are used, without a host round trip per update."""
+        return replace(self, **{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+    def observations(self, flat_index: torch.Tensor, default_pos: torch.Tensor, *,
+                     still: bool = False) -> dict[str, torch.Tensor]:
+        """Observations of frames in the env layout (no noise, no history, last_action 0, joint positions
+        relative to `default_pos`, the nominal default pose). `still` zeroes every velocity: a goal pose is a
+        state to hold, not one passing through (the reference's goals too)."""
+        f, speed = flat_index, 0.0 if still else 1.0
+        terms = ob.proprio_terms(self.joint_pos[f] - default_pos, speed * self.joint_vel[f], self.root_quat[f],
+                                 speed * quat.rotate_inverse(self.root_quat[f], self.root_ang_vel[f]))
+        return {"state": ob.state_vector(terms),
+                "last_action": torch.zeros(f.numel(), default_pos.shape[-1], device=f.device),
+                "privileged_state": ob.privileged_state(self.body_pos[f], self.body_quat[f],
+                                                        speed * self.body_lin_vel[f], speed * self.body_ang_vel[f])}

@@ -11,9 +11,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ufo_core.nn.layers import init_weights
+from ufo_core.nn.precision import MixedPrecisionNetwork, widen
 
 
-class Discriminator(nn.Module):
+class Discriminator(MixedPrecisionNetwork):
     """MLP on concat[z, obs] -> one logit per sample, shape (B, 1)."""
 
     def __init__(self, obs_dim: int, z_dim: int, *, hidden: int, hidden_layers: int) -> None:
@@ -28,7 +29,13 @@ class Discriminator(nn.Module):
         self.apply(init_weights)
 
     def forward(self, obs: Tensor, z: Tensor) -> Tensor:
-        return self.net(torch.cat([z, obs], dim=-1))
+        *hidden, head = self.net
+        x = torch.cat([z, obs], dim=-1)
+        with self.hidden_precision(x):
+            for layer in hidden:
+                x = layer(x)
+        with self.output_precision(x):
+            return head(widen(x))
 
     def reward(self, obs: Tensor, z: Tensor) -> Tensor:
         """log D - log(1 - D): the logit, but bounded (|r| <= ~16.1) by clamping D to [1e-7, 1 - 1e-7]."""

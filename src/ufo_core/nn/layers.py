@@ -13,6 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ufo_core.nn.precision import MixedPrecisionNetwork, widen
+
 
 @torch.no_grad()
 def _orthogonal_(weight: Tensor, gain: float) -> None:
@@ -68,7 +70,8 @@ class ParallelLayerNorm(nn.Module):
         nn.init.zeros_(self.bias)
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.layer_norm(x, (self.dim,), eps=self.eps) * self.weight + self.bias
+        # statistics in float32 also when a bfloat16 activation comes in (autocast does not cover CPUs here)
+        return F.layer_norm(widen(x), (self.dim,), eps=self.eps) * self.weight + self.bias
 
     def extra_repr(self) -> str:
         return f"n={self.n}, dim={self.dim}, eps={self.eps}"
@@ -127,7 +130,7 @@ def residual_embedding(n: int, in_dim: int, hidden: int, depth: int) -> nn.Seque
     )
 
 
-class ResidualEnsemble(nn.Module):
+class ResidualEnsemble(MixedPrecisionNetwork):
     """Forward map F(s, a, z) or critic Q(s, a, z) for an ensemble: (ensemble, B, out_dim).
 
     (s, z) and (s, a) are embedded separately, concatenated and passed through a residual trunk.
@@ -156,12 +159,18 @@ class ResidualEnsemble(nn.Module):
 
     def forward(self, obs: Tensor, z: Tensor, action: Tensor) -> Tensor:
         """Inputs are (B, ·) and shared by all members (per-member (ensemble, B, ·) inputs also work)."""
-        z_emb = self.embed_z(torch.cat([obs, z], dim=-1))
-        sa_emb = self.embed_sa(torch.cat([obs, action], dim=-1))
-        return self.trunk(torch.cat([sa_emb, z_emb], dim=-1))
+        *hidden, head = self.trunk
+        with self.hidden_precision(obs):
+            z_emb = self.embed_z(torch.cat([obs, z], dim=-1))
+            sa_emb = self.embed_sa(torch.cat([obs, action], dim=-1))
+            x = torch.cat([sa_emb, z_emb], dim=-1)
+            for layer in hidden:
+                x = layer(x)
+        with self.output_precision(x):
+            return head(widen(x))
 
 
-class ResidualActor(nn.Module):
+class ResidualActor(MixedPrecisionNetwork):
     """Deterministic policy mean pi(s, z) in (-1, 1): the single-member twin of :class:`ResidualEnsemble`."""
 
     def __init__(self, obs_dim: int, z_dim: int, action_dim: int, *, hidden: int, depth: int, embed_depth: int) -> None:
@@ -174,9 +183,13 @@ class ResidualActor(nn.Module):
         )
 
     def forward(self, obs: Tensor, z: Tensor) -> Tensor:
-        z_emb = self.embed_z(torch.cat([obs, z], dim=-1))
-        s_emb = self.embed_s(obs)
-        return torch.tanh(self.trunk(torch.cat([s_emb, z_emb], dim=-1)).squeeze(0))
+        *hidden, head = self.trunk
+        with self.hidden_precision(obs):
+            x = torch.cat([self.embed_s(obs), self.embed_z(torch.cat([obs, z], dim=-1))], dim=-1)
+            for layer in hidden:
+                x = layer(x)
+        with self.output_precision(x):
+            return torch.tanh(head(widen(x)).squeeze(0))
 
 
 def sample_action(mean: Tensor, std: float, clip: float | None, generator: torch.Generator | None = None) -> Tensor:
@@ -224,7 +237,7 @@ def project_z(z: Tensor) -> Tensor:
     return math.sqrt(z.shape[-1]) * F.normalize(z, dim=-1)
 
 
-class LatentEncoder(nn.Module):
+class LatentEncoder(MixedPrecisionNetwork):
     """Backward map B(s) / goal encoder: an MLP whose output lies on the sqrt(z_dim) sphere (if ``norm``)."""
 
     def __init__(self, in_dim: int, z_dim: int, *, hidden: int, hidden_layers: int = 1, norm: bool = True) -> None:
@@ -240,5 +253,10 @@ class LatentEncoder(nn.Module):
         self.apply(init_weights)
 
     def forward(self, x: Tensor) -> Tensor:
-        z = self.net(x)
+        *hidden, head = self.net
+        with self.hidden_precision(x):
+            for layer in hidden:
+                x = layer(x)
+        with self.output_precision(x):
+            z = head(widen(x))
         return project_z(z) if self.norm else z

@@ -4,6 +4,11 @@ Every gradient step of every agent goes through `Optimizers.step`, so data-paral
 gradients here: `ufo_core.train.distributed` installs a process-wide reducer (a process is one rank, as
 torch.distributed's default group is process-wide), called after backward and before clipping with the
 gradients of the groups being stepped. Without one (a single process) nothing changes.
+
+Backward computes the gradients of the stepped groups' parameters only: an actor loss flows through the critics
+to reach the actor, but the critics' weight gradients (a third of their backward FLOPs) are never needed.
+On CUDA the optimizers are fused and capturable (their step counters live on the device), so that a whole
+update can be recorded in a CUDA graph (`ufo_core.train.cuda_graph`).
 """
 
 from __future__ import annotations
@@ -31,9 +36,10 @@ class Optimizers:
 
     def step(self, names: list[str], loss: Tensor) -> None:
         opts = [self.optimizers[k] for k in names]
+        params = [p for opt in opts for group in opt.param_groups for p in group["params"]]
         for opt in opts:
             opt.zero_grad(set_to_none=True)
-        loss.backward()
+        loss.backward(inputs=params)
         if _reducer is not None:
             grads = {id(p): p.grad for opt in opts for group in opt.param_groups for p in group["params"]
                      if p.grad is not None}
@@ -53,5 +59,7 @@ class Optimizers:
 
 
 def _adam(params: list[nn.Parameter], lr: float) -> torch.optim.Adam:
-    """Adam; on CUDA the fused kernel (one launch per step for all of a group's tensors, same update rule)."""
-    return torch.optim.Adam(params, lr=lr, fused=bool(params) and all(p.is_cuda for p in params))
+    """Adam; on CUDA the fused, capturable kernel (one launch per step for all of a group's tensors, the same
+    update rule, no host-side step counter)."""
+    cuda = bool(params) and all(p.is_cuda for p in params)
+    return torch.optim.Adam(params, lr=lr, fused=cuda, capturable=cuda)

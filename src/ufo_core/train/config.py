@@ -40,6 +40,12 @@ class TrainConfig(StrictModel):
     #: cores with the learner's; oversubscribed, small matmuls slow down many-fold, so the tiny presets use 1
     torch_threads: int | None = Field(None, ge=1)
     tf32: bool = True  # TF32 matmuls on CUDA (the reference's setting)
+    #: replay each gradient step as a recorded CUDA graph (one launch instead of thousands; numerically the
+    #: eager step). Used on CUDA by a single process; data-parallel runs and CPUs step eagerly
+    cuda_graphs: bool = True
+    #: the networks' hidden layers in "bfloat16" (output layers, losses and optimizer state stay float32;
+    #: docs/training.md gives the measured speed and the numerics check) or "float32"
+    precision: Literal["float32", "bfloat16"] = "float32"
     #: cap this process's PyTorch GPU memory (e.g. 24 to check that a preset fits a 24 GB card); the
     #: simulator's own buffers (MuJoCo-Warp) are allocated outside PyTorch and are not counted
     gpu_memory_gb: float | None = Field(None, gt=0)

@@ -5,8 +5,14 @@ distance) and in their main reward, but share the rest: acting from normalised o
 latent schedule, replay batches that update the observation normalizer, expert transitions, TD steps of ensemble
 critics, the auxiliary "sim-to-real" critic, the actor's regularised objective, and checkpoint state. An agent
 subclasses `LatentActorCritic`, builds its networks (a module with `normalizer`, `actor` and, when
-`reg_coeff_aux > 0`, `aux_critic`), calls `_init_learning` with its optimizer groups and implements `update`,
-`infer_z`, `_expert_tracking_latents` and `_latent_encoder` (which network encodes a state, for export).
+`reg_coeff_aux > 0`, `aux_critic`), calls `_init_learning` with its optimizer groups and implements `_draw`,
+`_learn`, `infer_z`, `_expert_tracking_latents` and `_latent_encoder` (which network encodes a state, for
+export).
+
+An update is split in two. `_draw` picks the batch (replay rows, expert frames) as raw tensors on the device;
+`_learn` is everything else, a pure function of those tensors and the agent's device state, with no host
+synchronisation. That split is what lets `_learn` be recorded once as a CUDA graph and replayed
+(`ufo_core.train.cuda_graph`); on a CPU, or with `train.cuda_graphs=false`, it simply runs.
 """
 
 from __future__ import annotations
@@ -20,7 +26,9 @@ from torch import Tensor, nn
 from ufo_core.export.modules import EncoderExport, ExportModule, PolicyExport
 from ufo_core.nn import Critic, LatentEncoder, Optimizers, check_aux_scaling, concat, sample_action
 from ufo_core.nn.config import LatentAgentConfig
+from ufo_core.nn.precision import set_compute_dtype
 from ufo_core.protocols import AgentContext
+from ufo_core.train.cuda_graph import GraphedStep
 from ufo_core.train.latent import RolloutLatents, ZBuffer
 from ufo_core.train.replay import ReplayBuffer
 
@@ -55,6 +63,26 @@ class LatentActorCritic:
             groups = groups | {"aux_critic": (self.nets.aux_critic.online.parameters(), self.cfg.lr_aux_critic)}
         self.optimizers = Optimizers(groups, clip_grad_norm=self.cfg.clip_grad_norm)
         self.obs_keys = sorted(self.nets.normalizer.norms.keys())
+        set_compute_dtype(self.nets, self.ctx.compute_dtype)
+        self._learner = GraphedStep(self._learn, enabled=self.ctx.cuda_graphs, generators=[self.generator])
+        self._fresh_latents: Tensor | None = None  # the training latents `_learn` mixed, for the z buffer
+
+    # ------------------------------------------------------------------ learning
+    def update(self, replay: ReplayBuffer) -> dict[str, Tensor]:
+        inputs, key = self._draw(replay)
+        metrics = self._learner(inputs, key)
+        if self._fresh_latents is not None:
+            self.z_buffer.add(self._fresh_latents)
+        return metrics
+
+    def _draw(self, replay: ReplayBuffer) -> tuple[dict[str, Tensor], Any]:
+        """(inputs, key): this update's raw batch as flat named tensors on the device, and the Python state
+        `_learn` branches on (hashable; one CUDA graph per value)."""
+        raise NotImplementedError
+
+    def _learn(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+        """One update from `_draw`'s tensors; returns 0-dim metric tensors. It may set `_fresh_latents`."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ acting
     def act(self, obs: Obs, z: Tensor, *, deterministic: bool = True) -> Tensor:
@@ -71,26 +99,34 @@ class LatentActorCritic:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ batches
-    def _sample(self, replay: ReplayBuffer, *, future_keys: tuple[str, ...] = (),
-                future_mean: float = 10.0) -> tuple[dict[str, Tensor], dict[str, Tensor], dict[str, Tensor]]:
-        """(batch, obs, next_obs): a replay batch and its normalised observations. The normalizer learns from
-        rollout observations only: expert frames would bias its statistics towards the motion data."""
+    def _draw_replay(self, replay: ReplayBuffer, *, future_keys: tuple[str, ...] = (),
+                     future_mean: float = 10.0) -> dict[str, Tensor]:
+        """A raw replay batch with the next (and, for `future_keys`, future) observations of every key."""
+        return replay.sample(self.cfg.batch_size, generator=self.generator,
+                             next_keys=tuple(f"obs/{k}" for k in self.obs_keys),
+                             future_keys=tuple(f"obs/{k}" for k in future_keys), future_mean=future_mean)
+
+    def _normalized(self, batch: Mapping[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """(obs, next_obs) of a replay batch, normalised after folding both into the normalizer. The normalizer
+        learns from rollout observations only: expert frames would bias its statistics towards the motion data."""
         n = self.nets
-        batch = replay.sample(self.cfg.batch_size, generator=self.generator,
-                              next_keys=tuple(f"obs/{k}" for k in self.obs_keys),
-                              future_keys=tuple(f"obs/{k}" for k in future_keys), future_mean=future_mean)
         obs = {k: batch[f"obs/{k}"] for k in self.obs_keys}
         next_obs = {k: batch[f"next/obs/{k}"] for k in self.obs_keys}
         n.normalizer.update(obs)
         n.normalizer.update(next_obs)
-        return batch, n.normalizer(obs), n.normalizer(next_obs)
+        return n.normalizer(obs), n.normalizer(next_obs)
 
-    def _expert_transitions(self) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
-        """Normalised (obs, next obs) of batch_size // seq_length expert windows of seq_length steps."""
+    def _draw_expert(self) -> dict[str, Tensor]:
+        """Raw (obs, next obs) of batch_size // seq_length expert windows of seq_length steps, as
+        "expert/obs/<k>" and "expert/next/<k>"."""
         cfg = self.cfg
-        raw_obs, raw_next = self.ctx.expert.transitions(cfg.batch_size // cfg.seq_length, cfg.seq_length,
-                                                        self.obs_keys)
-        return self.nets.normalizer(raw_obs), self.nets.normalizer(raw_next)
+        obs, nxt = self.ctx.expert.transitions(cfg.batch_size // cfg.seq_length, cfg.seq_length, self.obs_keys)
+        return {f"expert/obs/{k}": v for k, v in obs.items()} | {f"expert/next/{k}": v for k, v in nxt.items()}
+
+    def _expert_transitions(self, inputs: Mapping[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """Normalised (obs, next obs) of the expert windows `_draw_expert` put into `inputs`."""
+        pick = lambda prefix: {k[len(prefix):]: v for k, v in inputs.items() if k.startswith(prefix)}  # noqa: E731
+        return self.nets.normalizer(pick("expert/obs/")), self.nets.normalizer(pick("expert/next/"))
 
     def _policy_action(self, obs: Obs, z: Tensor) -> Tensor:
         """a ~ π(obs, z) with the fixed, clipped exploration noise of TD targets and the actor loss."""

@@ -7,7 +7,9 @@ halves the memory of an (obs, next obs) layout.
 
 Sampling is uniform over *transitions* (the reference chose a trajectory segment first, which over-samples
 short segments). A transition whose episode ended at that step has no stored successor (the next row is the
-reset state), so it is excluded; so is the newest row, whose successor is not stored yet.
+reset state), so it is excluded; so is the newest row, whose successor is not stored yet. The sampleable rows
+are counted once per added vector step (a cumulative sum), and every draw is an exact uniform pick among them
+on the device, without a host synchronisation: the learner can queue many updates ahead of the GPU.
 """
 
 from __future__ import annotations
@@ -18,12 +20,6 @@ from collections.abc import Mapping
 import torch
 
 Tree = dict[str, torch.Tensor]
-#: rejection rounds for drawing a transition whose episode did not end there; each round re-draws only the
-#: rejected rows without a host sync. Episode ends are ~1/500 of rows, so after 8 rounds a row is almost never
-#: still rejected; if one is (dense episode ends), an exact draw over the valid rows replaces it.
-_REDRAW_ROUNDS = 8
-
-
 class ReplayBuffer:
     def __init__(self, capacity: int, num_envs: int, device: torch.device, *, dtype: torch.dtype = torch.float32):
         if capacity < 2 * num_envs:
@@ -36,6 +32,8 @@ class ReplayBuffer:
         self.done = torch.zeros(self.slots, num_envs, dtype=torch.bool, device=device)
         self.cursor = 0  # next slot to write
         self.filled = 0  # slots written (≤ slots)
+        self._valid_cdf: torch.Tensor | None = None  # cumulative count of sampleable rows (flat), per add
+        self._valid_count = 0
 
     @property
     def capacity(self) -> int:
@@ -56,6 +54,7 @@ class ReplayBuffer:
         self.done[self.cursor] = done
         self.cursor = (self.cursor + 1) % self.slots
         self.filled = min(self.filled + 1, self.slots)
+        self._valid_cdf = None
 
     def sample(self, n: int, *, generator: torch.Generator, next_keys: tuple[str, ...] = (),
                future_keys: tuple[str, ...] = (), future_mean: float = 10.0) -> Tree:
@@ -66,13 +65,6 @@ class ReplayBuffer:
         if self.filled < 2:
             raise ValueError("the replay buffer needs at least two vector steps before sampling")
         t, e = self._draw(n, generator)
-        for _ in range(_REDRAW_ROUNDS):
-            bad = self.done[t, e]
-            t2, e2 = self._draw(n, generator)
-            t, e = torch.where(bad, t2, t), torch.where(bad, e2, e)
-        bad = self.done[t, e]
-        if bool(bad.any()):
-            t, e = self._exact_redraw(t, e, bad, generator)
         nxt = (t + 1) % self.slots
         out = {k: _read(buf, t, e) for k, buf in self.fields.items()}
         out |= {f"next/{k}": _read(self.fields[k], nxt, e) for k in next_keys}
@@ -98,25 +90,20 @@ class ReplayBuffer:
         last = torch.where(ends.any(1), ends.float().argmax(1) + 1, torch.full_like(t, horizon))
         return torch.minimum(k, last)
 
-    def _exact_redraw(self, t, e, bad, generator) -> tuple[torch.Tensor, torch.Tensor]:
-        valid = ~self.done.clone()
-        valid[(self.cursor - 1) % self.slots] = False  # the newest row has no successor yet
-        if self.filled < self.slots:
-            valid[self.filled:] = False
-        flat = torch.nonzero(valid.flatten()).flatten()
-        if flat.numel() == 0:
-            raise ValueError("every stored transition ends an episode: nothing with a successor to sample")
-        pick = flat[torch.randint(flat.numel(), (int(bad.sum()),), generator=generator, device=self.device)]
-        t, e = t.clone(), e.clone()
-        t[bad], e[bad] = pick // self.num_envs, pick % self.num_envs
-        return t, e
-
     def _draw(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """Uniform (slot, world) pairs over every stored row but the newest."""
-        age = torch.randint(1, self.filled, (n,), generator=generator, device=self.device)  # 1: newest's parent
-        t = (self.cursor - 1 - age) % self.slots
-        e = torch.randint(self.num_envs, (n,), generator=generator, device=self.device)
-        return t, e
+        """n (slot, world) pairs uniformly over the sampleable rows: stored, not the newest, not an episode end."""
+        if self._valid_cdf is None:
+            valid = ~self.done
+            valid[(self.cursor - 1) % self.slots] = False  # the newest row has no successor yet
+            if self.filled < self.slots:
+                valid[self.filled:] = False
+            self._valid_cdf = valid.flatten().cumsum(0)
+            self._valid_count = int(self._valid_cdf[-1])
+        if self._valid_count == 0:
+            raise ValueError("every stored transition ends an episode: nothing with a successor to sample")
+        rank = torch.randint(1, self._valid_count + 1, (n,), generator=generator, device=self.device)
+        flat = torch.searchsorted(self._valid_cdf, rank)  # the rank-th sampleable row
+        return flat // self.num_envs, flat % self.num_envs
 
     def state_dict(self) -> dict:
         return {"fields": dict(self.fields), "done": self.done, "cursor": self.cursor, "filled": self.filled}
@@ -129,6 +116,7 @@ class ReplayBuffer:
                        for k, v in state["fields"].items()}
         self.done.copy_(state["done"])
         self.cursor, self.filled = int(state["cursor"]), int(state["filled"])
+        self._valid_cdf = None
 
 
 def _read(buf: torch.Tensor, t: torch.Tensor, e: torch.Tensor) -> torch.Tensor:

@@ -100,16 +100,22 @@ class FBAgent(LatentActorCritic):
         return project_z(windows.mean(-1))
 
     # ------------------------------------------------------------------ learning
-    def update(self, replay: ReplayBuffer) -> dict[str, Tensor]:
+    def _draw(self, replay: ReplayBuffer) -> tuple[dict[str, Tensor], None]:
+        inputs = self._draw_replay(replay)
+        if self.cpr or self.cfg.expert_asm_ratio > 0:
+            inputs |= self._draw_expert()
+        return inputs, None
+
+    def _learn(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
         cfg, n, g = self.cfg, self.nets, self.generator
-        batch, obs, next_obs = self._sample(replay)
-        action, rollout_z = batch["action"], batch["z"]
-        discount = cfg.discount * (1.0 - batch["terminated"].float())
+        obs, next_obs = self._normalized(inputs)
+        action, rollout_z = inputs["action"], inputs["z"]
+        discount = cfg.discount * (1.0 - inputs["terminated"].float())
         metrics: dict[str, Tensor] = {}
 
         expert_obs = expert_z = None
         if self.cpr or cfg.expert_asm_ratio > 0:
-            expert_obs, expert_next = self._expert_transitions()
+            expert_obs, expert_next = self._expert_transitions(inputs)
             with torch.no_grad():
                 expert_z = window_latents(n.backward_map(concat(expert_next, cfg.backward.keys)), cfg.seq_length)
         if self.cpr:
@@ -123,7 +129,7 @@ class FBAgent(LatentActorCritic):
             goal = n.backward_map(concat(next_obs, cfg.backward.keys))
             mixed = mix_latents(goal, expert_z if expert_z is not None else goal, goal_ratio=cfg.train_goal_ratio,
                                 expert_ratio=cfg.expert_asm_ratio, generator=g)
-            self.z_buffer.add(mixed)
+            self._fresh_latents = mixed
             z = relabel(rollout_z, mixed, cfg.relabel_ratio, generator=g)
 
         metrics |= self._update_fb(obs, action, next_obs, z, discount)
@@ -137,7 +143,7 @@ class FBAgent(LatentActorCritic):
                     reward = n.discriminator.reward(concat(obs, cfg.discriminator.keys), z)[:, 0]
                 metrics |= self._td_step("critic", n.critic, reward, pessimism=cfg.critic_pessimism, **td)
                 metrics["disc_reward"] = reward.mean()
-            metrics |= self._aux_step(batch, **td)
+            metrics |= self._aux_step(inputs, **td)
         metrics |= self._actor_step(obs, z)
 
         soft_update(n.target_forward_map, n.forward_map, cfg.fb_target_tau)

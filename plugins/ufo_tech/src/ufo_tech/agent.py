@@ -121,35 +121,44 @@ class TeCHAgent(LatentActorCritic):
             return self._tracking(phi)[:, :cfg.rollout_expert_length]
 
     # ------------------------------------------------------------------ learning
-    def update(self, replay: ReplayBuffer) -> dict[str, Tensor]:
-        cfg, n, g = self.cfg, self.nets, self.generator
+    def _draw(self, replay: ReplayBuffer) -> tuple[dict[str, Tensor], bool]:
+        """The key is the phase: TE-only pretraining and RL are two different steps."""
+        cfg = self.cfg
         if not self.rl_started:
             if cfg.te_pretrain_env_steps > replay.capacity:
                 raise ValueError(f"agent.te_pretrain_env_steps ({cfg.te_pretrain_env_steps:,}) exceeds the replay "
                                  f"capacity ({replay.capacity:,} transitions): pretraining would never end")
             self.rl_started = len(replay) >= cfg.te_pretrain_env_steps
+        inputs = self._draw_replay(replay, future_keys=self.phi_keys if cfg.pseudo_goals == "future" else (),
+                                   future_mean=cfg.future_mean)
+        if self.rl_started and (self.disc or cfg.expert_asm_ratio > 0):
+            inputs |= self._draw_expert()
+        return inputs, self.rl_started
+
+    def _learn(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+        cfg, n, g = self.cfg, self.nets, self.generator
+        obs, next_obs = self._normalized(inputs)
         future = cfg.pseudo_goals == "future"
-        batch, obs, next_obs = self._sample(replay, future_keys=self.phi_keys if future else (),
-                                            future_mean=cfg.future_mean)
-        goals = n.normalizer({k: batch[f"future/obs/{k}"] for k in self.phi_keys}) if future else None
+        goals = n.normalizer({k: inputs[f"future/obs/{k}"] for k in self.phi_keys}) if future else None
 
         metrics: dict[str, Tensor] = {"te_only": self._phase[self.rl_started]}  # 1 while TE-only
         if not self.rl_started or cfg.te_during_rl:
             metrics |= self._update_te(obs, next_obs, goals)
         if not self.rl_started:
+            self._fresh_latents = None
             return metrics
 
-        action, rollout_z = batch["action"], batch["z"]
-        discount = cfg.discount * (1.0 - batch["terminated"].float())
+        action, rollout_z = inputs["action"], inputs["z"]
+        discount = cfg.discount * (1.0 - inputs["terminated"].float())
         expert_obs = expert_z = None
         with torch.no_grad():
             if self.disc or cfg.expert_asm_ratio > 0:
-                expert_obs, expert_next = self._expert_transitions()
+                expert_obs, expert_next = self._expert_transitions(inputs)
                 expert_z = self._expert_latents(expert_next)
             phi_s, phi_next = self._phi(obs), self._phi(next_obs)
             mixed = mix_latents(phi_next, expert_z if expert_z is not None else phi_next,
                                 goal_ratio=cfg.train_goal_ratio, expert_ratio=cfg.expert_asm_ratio, generator=g)
-            self.z_buffer.add(mixed)
+            self._fresh_latents = mixed
             z = relabel(rollout_z, mixed, cfg.relabel_ratio, generator=g)
             reward = cfg.progress_reward_scale * progress_reward(z, phi_s, phi_next)
             metrics["progress_reward"] = reward.mean()
@@ -169,7 +178,7 @@ class TeCHAgent(LatentActorCritic):
               "discount": discount}
         metrics |= self._td_step("critic", n.critic, reward, pessimism=cfg.critic_pessimism, **td)
         metrics["reward"] = reward.mean()
-        metrics |= self._aux_step(batch, **td)
+        metrics |= self._aux_step(inputs, **td)
         metrics |= self._actor_step(obs, z)
 
         n.critic.update_target(cfg.critic_target_tau)
