@@ -1,9 +1,11 @@
 # Source on the offline GPU machine after the payload's setup.sh (see ../shared/tools/gpu-payload): puts the
-# simulator stack and this checkout (installed once into /tmp/site2) on the path. Usage: . benchmarks/gpu_env.sh
+# simulator stack and this checkout on the path. The checkout's sources come first on the path, so code
+# changed since the last call on a warm machine is what runs; /tmp/site2 holds the installed distributions'
+# metadata (entry points: robots, agents). Usage: . benchmarks/gpu_env.sh
 if [ ! -d /tmp/site2/ufo_core ]; then
   pip install -q --no-deps --no-build-isolation --target /tmp/site2 . plugins/ufo_robots plugins/ufo_fb plugins/ufo_tech >/dev/null
 fi
-export PYTHONPATH=/tmp/site:/tmp/site2
+export PYTHONPATH=$PWD/src:$PWD/plugins/ufo_robots/src:$PWD/plugins/ufo_fb/src:$PWD/plugins/ufo_tech/src:/tmp/site:/tmp/site2
 export UFO_G1_MJCF=$PWD/.gpu-model/g1/g1_simplified.xml
 [ -f "$UFO_G1_MJCF" ] || export UFO_G1_MJCF=/tmp/ufo-gpu/model/g1/g1_simplified.xml
 export WARP_CACHE_PATH=/tmp/warpcache MUJOCO_GL=glfw

@@ -226,3 +226,26 @@ def test_load_state_with_another_shape_names_num_envs() -> None:
     for other in (ReplayBuffer(6 * 4, 4, CPU), ReplayBuffer(5 * 3, 3, CPU)):
         with pytest.raises(ValueError, match="--num-envs"):
             other.load_state_dict(src.state_dict())
+
+
+def test_capacity_in_bytes_is_sized_from_the_first_step_and_survives_a_state_round_trip(tmp_path: Path) -> None:
+    """_step has 3 + 1 float32 values and one int64 per transition, plus the done flag: 4·4 + 8 + 1 = 25 bytes."""
+    num_envs = 4
+    buf = ReplayBuffer(None, num_envs, CPU, max_bytes=25 * num_envs * 10 + 99)  # 10 vector steps and change
+    _fill(buf, 12)
+    assert buf.slots == 10 and buf.capacity == 40 and len(buf) == 40
+    assert buf.nbytes == 25 * 40
+    save_state(tmp_path / "replay", buf.state_dict())
+    fresh = ReplayBuffer(None, num_envs, CPU, max_bytes=25 * num_envs * 10 + 99)
+    fresh.load_state_dict(load_state(tmp_path / "replay"))
+    a = buf.sample(64, generator=torch.Generator().manual_seed(3))
+    b = fresh.sample(64, generator=torch.Generator().manual_seed(3))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_a_byte_budget_below_two_vector_steps_names_the_setting() -> None:
+    buf = ReplayBuffer(None, 4, CPU, max_bytes=100)
+    with pytest.raises(ValueError, match="train.buffer_gb"):
+        _fill(buf, 1)
+    with pytest.raises(ValueError, match="either in transitions or in bytes"):
+        ReplayBuffer(8, 4, CPU, max_bytes=100)

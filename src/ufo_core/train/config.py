@@ -27,6 +27,8 @@ class TrainConfig(StrictModel):
     update_every: int = Field(1024, ge=1)  # transitions between update rounds
     num_updates: int = Field(16, ge=0)  # gradient steps per round
     buffer_size: int = Field(5_120_000, ge=2)  # replay capacity in transitions
+    #: replay capacity in GiB instead (as many transitions as fit; overrides buffer_size when set)
+    buffer_gb: float | None = Field(None, gt=0)
     buffer_dtype: Literal["float32", "bfloat16"] = "float32"  # storage precision of stored observations
     log_every: int = Field(320_000, ge=1)  # transitions between metric rows (reference: 384k, not a divisor)
     checkpoint_every: int = Field(3_200_000, ge=1)  # transitions between checkpoints (a multiple of log_every)

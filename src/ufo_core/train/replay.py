@@ -21,10 +21,16 @@ import torch
 
 Tree = dict[str, torch.Tensor]
 class ReplayBuffer:
-    def __init__(self, capacity: int, num_envs: int, device: torch.device, *, dtype: torch.dtype = torch.float32):
-        if capacity < 2 * num_envs:
+    def __init__(self, capacity: int | None, num_envs: int, device: torch.device, *,
+                 dtype: torch.dtype = torch.float32, max_bytes: int | None = None):
+        """`capacity` in transitions, or (capacity None) `max_bytes`: as many transitions as fit, which is known
+        once the first step shows the fields' widths."""
+        if (capacity is None) == (max_bytes is None):
+            raise ValueError("give the replay capacity either in transitions or in bytes, not both")
+        if capacity is not None and capacity < 2 * num_envs:
             raise ValueError(f"replay capacity {capacity} must hold at least two vector steps of {num_envs} worlds")
-        self.slots = capacity // num_envs
+        self.slots = capacity // num_envs if capacity is not None else 0  # 0 until sized from max_bytes
+        self.max_bytes = max_bytes
         self.num_envs = num_envs
         self.device = device
         self.dtype = dtype
@@ -39,16 +45,33 @@ class ReplayBuffer:
     def capacity(self) -> int:
         return self.slots * self.num_envs
 
+    @property
+    def nbytes(self) -> int:
+        """The memory the stored fields and episode ends take."""
+        return sum(b.numel() * b.element_size() for b in self.fields.values()) + self.done.numel()
+
     def __len__(self) -> int:
         return self.filled * self.num_envs
+
+    def _allocate(self, example: Mapping[str, torch.Tensor]) -> None:
+        """Storage for fields shaped like `example` (one vector step), sized from max_bytes if asked."""
+        dtypes = {k: self.dtype if v.is_floating_point() else v.dtype for k, v in example.items()}
+        if self.max_bytes is not None:
+            row = 1 + sum(v[0].numel() * torch.empty((), dtype=dtypes[k]).element_size() for k, v in example.items())
+            self.slots = self.max_bytes // (row * self.num_envs)
+            if self.slots < 2:
+                raise ValueError(f"train.buffer_gb = {self.max_bytes / 2**30:.3g} GiB holds {self.slots} vector steps "
+                                 f"of {self.num_envs} worlds ({row} bytes per transition); raise it to at least "
+                                 f"{2 * row * self.num_envs / 2**30:.3g} GiB")
+            self.done = torch.zeros(self.slots, self.num_envs, dtype=torch.bool, device=self.device)
+        self.fields = {k: torch.zeros(self.slots, *v.shape, dtype=dtypes[k], device=self.device)
+                       for k, v in example.items()}
 
     def add(self, step: Mapping[str, torch.Tensor], done: torch.Tensor) -> None:
         """One vector step: `step` maps flat names (e.g. "obs/state", "action", "z") to (num_envs, ...)
         tensors; `done` marks worlds whose episode ended with this transition."""
         if not self.fields:
-            for k, v in step.items():
-                dtype = self.dtype if v.is_floating_point() else v.dtype
-                self.fields[k] = torch.zeros(self.slots, *v.shape, dtype=dtype, device=self.device)
+            self._allocate(step)
         for k, buf in self.fields.items():
             buf[self.cursor] = step[k]
         self.done[self.cursor] = done
@@ -109,6 +132,8 @@ class ReplayBuffer:
         return {"fields": dict(self.fields), "done": self.done, "cursor": self.cursor, "filled": self.filled}
 
     def load_state_dict(self, state: dict) -> None:
+        if not self.fields and self.max_bytes is not None:
+            self._allocate({k: v[0] for k, v in state["fields"].items()})
         if state["done"].shape != self.done.shape:
             raise ValueError(f"replay state has shape {tuple(state['done'].shape)} (slots, worlds), this buffer "
                              f"{tuple(self.done.shape)}: resume with the run's buffer size and --num-envs")

@@ -116,7 +116,9 @@ class Trainer:
         self.replicas = Replicas(self.agent, dist)
         self.replicas.broadcast()  # every rank starts from rank 0's networks
         dtype = torch.bfloat16 if t.buffer_dtype == "bfloat16" else torch.float32
-        self.replay = ReplayBuffer(t.buffer_size, self.env.num_envs, self.device, dtype=dtype)
+        self.replay = (ReplayBuffer(t.buffer_size, self.env.num_envs, self.device, dtype=dtype) if t.buffer_gb is None
+                       else ReplayBuffer(None, self.env.num_envs, self.device, dtype=dtype,
+                                         max_bytes=int(t.buffer_gb * 2**30)))
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 2)
         self.progress = Progress()
         self.obs: dict[str, torch.Tensor] | None = None
