@@ -6,6 +6,9 @@
 # Networks: the paper's widths at depth 2 (2048 → 1024 wide, 6 → 2 deep), so that a few minutes hold thousands of
 # updates; schedules are each algorithm's paper preset. TeCH's TE-only phase is cut to 20k transitions and its
 # learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
+# The learner takes the fast path (CUDA graphs, bfloat16 hidden layers; benchmarks/train_throughput.py checks its
+# numerics) and the worlds run on MuJoCo's CPU backend (all cores), which spares the budget warp's first-call
+# compilation; evaluation runs there too.
 set -euo pipefail
 algo=$1 seconds=$2 out=$3
 run=/tmp/ufo-short-$algo
@@ -23,6 +26,6 @@ esac
 rm -rf "$run"
 python3 benchmarks/train_run.py --algo "$algo" --preset paper --lafan "$LAFAN" --test-data "$G1_MOVES" \
   --env-steps 102400000 --seconds "$seconds" --run-dir "$run" --out "$out/${algo}_train.json" \
-  --set train.tensorboard=false "${nets[@]}" | tail -n 30
-python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --videos 2 --backend mujoco-warp
+  --set train.tensorboard=false --set env.backend=mujoco --set train.precision=bfloat16 "${nets[@]}" | tail -n 30
+python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --videos 2 --backend mujoco
 tar -czf "$out/${algo}_eval.tar.gz" -C "$out" "${algo}_eval" && rm -rf "${out:?}/${algo}_eval"

@@ -12,9 +12,10 @@ optimizer state and replay. Modes: "eager-fp32" (train.cuda_graphs=false, float3
 replayed as a CUDA graph, float32), "graphs-bf16" (the graph with bfloat16 hidden layers).
 
 The numerics check: from one filled replay buffer and one initial agent state, the same seeded updates run
-in the eager float32 learner and in each fast path; every loss is compared update by update. Tolerances:
-graphs-fp32 is the same arithmetic (relative 1e-3 after 1e-6 absolute); graphs-bf16 changes the hidden
-layers' rounding (relative 5e-2 over the first 8 updates, reported beyond them).
+in the eager float32 learner and in each fast path; every loss is compared update by update, over the first 8
+updates (reported beyond them: nondeterministic GPU reductions make even two eager runs drift apart slowly,
+and that floor, a second eager run, is reported too). Tolerances: graphs-fp32 is the same arithmetic
+(relative 1e-4); graphs-bf16 changes the hidden layers' rounding (relative 5e-2).
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ from ufo_core.train.trainer import Trainer
 from ufo_core.versions import simulator_line
 
 MODES = {"eager-fp32": (False, "float32"), "graphs-fp32": (True, "float32"), "graphs-bf16": (True, "bfloat16")}
-TOLERANCE = {"graphs-fp32": (1e-3, None), "graphs-bf16": (5e-2, 8)}  # (relative, over the first n updates)
+TOLERANCE = {"eager-fp32": 1e-4, "graphs-fp32": 1e-4, "graphs-bf16": 5e-2}  # relative, first JUDGED updates
+JUDGED = 8
 LOSSES = ("fb_loss", "ortho_loss", "disc_loss", "critic_loss", "aux_critic_loss", "actor_loss", "te_loss")
 
 
@@ -66,7 +68,7 @@ def main() -> None:
     save = lambda: args.out.write_text(json.dumps(result, indent=2))  # noqa: E731  after every stage
     base = build(args, "eager-fp32", run_dir=args.run_dir / "numerics")
     fill_seed_phase(base)
-    result["numerics"] = numerics(args, base, [m for m in modes if m != "eager-fp32"])
+    result["numerics"] = numerics(args, base, ["eager-fp32"] + [m for m in modes if m != "eager-fp32"])
     print(json.dumps({"numerics": {m: {k: v for k, v in r.items() if k not in ("per_update", "reference_losses",
                                                                             "fast_losses")}
                                    for m, r in result["numerics"].items()}}), flush=True)
@@ -226,7 +228,8 @@ def profile(trainer: Trainer, path: Path) -> Path:
 
 
 def numerics(args, base: Trainer, fast_modes: list[str]) -> dict:
-    """Each fast path against the eager float32 learner: same replay, same initial state, same random streams."""
+    """Each fast path against the eager float32 learner: same replay, same initial state, same random streams.
+    "eager-fp32" in `fast_modes` is a second eager run: the run-to-run floor of this GPU."""
     start_agent = copy.deepcopy(base.agent.state_dict())
     start_expert = copy.deepcopy(base.expert.state_dict()) if base.expert else None
 
@@ -251,9 +254,9 @@ def numerics(args, base: Trainer, fast_modes: list[str]) -> dict:
         agent.load_state_dict(copy.deepcopy(start_agent))
         fast = losses(agent)
         del agent
-        rel_tol, first = TOLERANCE[mode]
+        rel_tol = TOLERANCE[mode]
         per_update = [{k: _rel(r[k], f[k]) for k in r} for r, f in zip(reference, fast, strict=True)]
-        judged = per_update[:first] if first else per_update
+        judged = per_update[:JUDGED]
         worst = max((v for row in judged for v in row.values()), default=0.0)
         report[mode] = {"tolerance": rel_tol, "judged_updates": len(judged), "max_rel_diff": round(worst, 6),
                         "max_rel_diff_all": round(max((v for row in per_update for v in row.values()), default=0.0), 6),
