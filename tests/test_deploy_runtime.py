@@ -32,19 +32,20 @@ import torch
 import zmq
 
 from tests.import_blocker import UFO_TRAINING, blocking
+from ufo_core.deploy.contract import CONTRACT_FILE, Contract
 from ufo_core.deploy.encoder_node import FrameEncoder, load_encoder
 from ufo_core.deploy.keyboard import Keyboard
-from ufo_core.deploy.link import context
+from ufo_core.deploy.link import Publisher, context
 from ufo_core.deploy.node import Graph, Timing
 from ufo_core.deploy.observation import ObservationBuilder, body_terms
 from ufo_core.deploy.policy_node import PolicyNode, load_policy
 from ufo_core.deploy.prepare import write_deploy_model
 from ufo_core.deploy.robot_model import DeployModel
-from ufo_core.deploy.runtime import DeployConfig, Runtime, Supervisor, build_nodes
+from ufo_core.deploy.runtime import DeployConfig, Runtime, StartupError, Supervisor, build_nodes
 from ufo_core.deploy.safety import Mode, SafetyLimits, check_command
 from ufo_core.deploy.sim_robot import SimRobot
-from ufo_core.deploy.source import motion_frames, read_frames
-from ufo_core.deploy.wire import HEADER_SIZE, decode
+from ufo_core.deploy.source import goal_frames, motion_frames, read_frames
+from ufo_core.deploy.wire import HEADER_SIZE, MsgType, decode
 from ufo_core.eval.trained import TrainedRun
 from ufo_core.export.run import export_run
 from ufo_core.registry import get_registry
@@ -79,31 +80,41 @@ def free_graph() -> Graph:
     return Graph(*[f"tcp://127.0.0.1:{p}" for p in ports])
 
 
+def deploy_setup(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
+    """A tiny trained FB run, its export, the deploy model bundle, and a 4 s motion file (the run's own first
+    training clip's frames would do as well; a smooth synthetic one keeps the file small). Built once per test
+    session, under the session's base temporary folder, and shared by the deploy test modules."""
+    root = tmp_path_factory.getbasetemp() / "deploy-shared"
+    built = root / "built"
+    if not built.is_file():
+        root.mkdir(exist_ok=True)
+        torch.set_num_threads(1)
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(trainer_module, "plot_learning_curves", lambda *args, **kwargs: None)
+            mp.setattr(simplify, "simplify_collisions", functools.lru_cache(simplify.simplify_collisions))
+            agent_cls = get_registry().agent("fb")
+            cfg = resolve_run_config(algo="fb", robot="g1", preset="tiny", presets=agent_cls.presets(),
+                                     agent_config=agent_cls.Config, sets=SMALL)
+            Trainer(cfg, root / "run", agent_cls).run()
+            export, contract = export_run(root / "run")
+            write_deploy_model(contract, root / "robot.npz")
+        n, steps = len(contract.robot.joint_names), 200
+        t = np.arange(steps) / 50.0
+        joint_pos = np.asarray(contract.robot.default_pos) + 0.3 * np.sin(2 * np.pi * 0.5 * t)[:, None] \
+            * np.linspace(-1, 1, n)
+        root_pos = np.stack([0.1 * t, 0 * t, 0.78 + 0.02 * np.sin(t)], axis=1)
+        yaw = 0.2 * t
+        root_quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], axis=1)
+        np.savez(root / "motion.npz", root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos, fps=50.0)
+        built.write_text(str(export))
+    export = Path(built.read_text())
+    return SimpleNamespace(root=root, run=root / "run", export=export, contract=Contract.read(export / CONTRACT_FILE),
+                           model=root / "robot.npz", motion=root / "motion.npz")
+
+
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory) -> SimpleNamespace:
-    """A tiny trained FB run, its export, the deploy model bundle, and a 4 s motion file (the run's own first
-    training clip's frames would do as well; a smooth synthetic one keeps the file small)."""
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("deploy")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(trainer_module, "plot_learning_curves", lambda *args, **kwargs: None)
-        mp.setattr(simplify, "simplify_collisions", functools.lru_cache(simplify.simplify_collisions))
-        agent_cls = get_registry().agent("fb")
-        cfg = resolve_run_config(algo="fb", robot="g1", preset="tiny", presets=agent_cls.presets(),
-                                 agent_config=agent_cls.Config, sets=SMALL)
-        Trainer(cfg, root / "run", agent_cls).run()
-        export, contract = export_run(root / "run")
-        model = write_deploy_model(contract, root / "robot.npz")
-    n, steps = len(contract.robot.joint_names), 200
-    t = np.arange(steps) / 50.0
-    joint_pos = np.asarray(contract.robot.default_pos) + 0.3 * np.sin(2 * np.pi * 0.5 * t)[:, None] \
-        * np.linspace(-1, 1, n)
-    root_pos = np.stack([0.1 * t, 0 * t, 0.78 + 0.02 * np.sin(t)], axis=1)
-    yaw = 0.2 * t
-    root_quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], axis=1)
-    motion = root / "motion.npz"
-    np.savez(motion, root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos, fps=50.0)
-    return SimpleNamespace(root=root, run=root / "run", export=export, contract=contract, model=model, motion=motion)
+    return deploy_setup(tmp_path_factory)
 
 
 def valid_sequence(received: list, limits: SafetyLimits) -> None:
@@ -206,6 +217,123 @@ def test_end_to_end_real_time_rates_and_latency(setup):
     for name in ("robot", "policy", "encoder"):
         assert abs(supervisor.statuses[name]["rate_hz"] - 50.0) <= 5.0, (name, supervisor.statuses[name])
     assert 45 * 9 <= len(robot.backend.received) <= 55 * 10
+
+
+def test_goal_poses_end_to_end_in_lockstep(setup):
+    """Two goal poses held 0.4 s (20 steps) each through the full runtime: every latent the policy receives is
+    the encoder's z of its step's goal (the last goal once they are done), the two goals' latents differ, and
+    the robot runs every step with no fault."""
+    c, steps, hold = setup.contract, 60, 0.4
+    default = np.asarray(c.robot.default_pos)
+    goals = setup.root / "goals.npz"
+    np.savez(goals, root_pos=[[0.0, 0.0, 0.78], [0.0, 0.0, 0.74]], root_quat=[[1.0, 0, 0, 0]] * 2,
+             joint_pos=[default, default + 0.2 * np.linspace(-1, 1, len(default))], fps=50.0)
+    graph = free_graph()
+    cfg = DeployConfig(export=setup.export, model=setup.model, source=f"goal:{goals}", graph=graph,
+                       timing=Timing(lockstep=True, timeout_s=5.0, max_age_s=5.0, lockstep_timeout_s=30.0),
+                       max_step=100.0, goal_hold_s=hold, record=True)
+    nodes = build_nodes(cfg)
+    robot = nodes[0]
+    spy = context().socket(zmq.SUB)
+    spy.setsockopt(zmq.SUBSCRIBE, b"")
+    spy.connect(graph.latent)
+    latents = {}
+    with Runtime(nodes, processes=False):
+        deadline = time.monotonic() + 60
+        while robot.step_index < steps and time.monotonic() < deadline:
+            if spy.poll(50):
+                msg = decode(spy.recv())
+                latents[int(msg.ref)] = msg.arrays[0]
+    spy.close(0)
+    assert robot.step_index >= steps, "lockstep runtime too slow or stuck"
+    assert all(n.faults.summary() == {} for n in nodes), [n.faults.summary() for n in nodes]
+    assert len(robot.backend.received) >= steps and all(t is not None for _, t in robot.backend.received)
+    f32 = lambda x: np.asarray(x, dtype=np.float32).astype(np.float64)  # noqa: E731
+    frames = goal_frames(*read_frames(goals, c)[:3], c.control.control_hz, hold)
+    encode = FrameEncoder(c, DeployModel(setup.model, c), load_encoder(setup.export))
+    expected = {k: f32(encode([f32(a) for a in frames.row(min(k, len(frames) - 1))])) for k in latents if k < steps}
+    assert len(expected) >= steps - 5  # the spy may join after the first steps
+    for k, z in expected.items():
+        np.testing.assert_allclose(latents[k], z, atol=1e-6, err_msg=f"step {k}")
+    assert np.abs(expected[max(k for k in expected if k < 20)] - expected[max(expected)]).max() > 1e-3
+
+
+def test_teleop_stream_end_to_end_in_real_time(setup):
+    """A teleop sender publishing poses only, at 50 Hz: the source relays every frame with velocities
+    differentiated from the previous one (checked against the motion's), the robot runs on it with no safety
+    fault, and when the sender stops the robot damps within both timeouts."""
+    c = setup.contract
+    default = np.asarray(c.robot.default_pos)
+    address = free_graph().frames
+    sender, stop = Publisher(address), threading.Event()
+
+    def pose(t: float) -> list[np.ndarray]:
+        return [np.array([0.2 * t, 0.0, 0.78]), np.array([1.0, 0.0, 0.0, 0.0]),
+                default + 0.1 * np.sin(2 * np.pi * 0.5 * t) * np.linspace(-1, 1, len(default))]
+
+    def send() -> None:
+        start = next_at = time.monotonic()
+        while not stop.is_set():
+            next_at += 0.02
+            time.sleep(max(0.0, next_at - time.monotonic()))
+            sender.send(MsgType.FRAME, pose(time.monotonic() - start))
+
+    graph = free_graph()
+    cfg = DeployConfig(export=setup.export, model=setup.model, source=f"teleop:{address}", graph=graph,
+                       timing=TIMING, max_step=100.0, record=True)
+    nodes = build_nodes(cfg)
+    robot, encoder = nodes[0], nodes[2]
+    spy = context().socket(zmq.SUB)
+    spy.setsockopt(zmq.SUBSCRIBE, b"")
+    spy.connect(graph.frames)
+    relayed = []
+    thread = threading.Thread(target=send, daemon=True)
+    thread.start()
+    try:
+        with Runtime(nodes, processes=False):
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                if spy.poll(50):
+                    relayed.append(decode(spy.recv()))
+            rate = encoder.frames.meter.rate()
+            stopped_at = time.monotonic()
+            stop.set()
+            took = wait_for(lambda: robot.mode == Mode.DAMP, 2 * TIMING.timeout_s + SLACK_S + 1.0)
+    finally:
+        stop.set()
+        thread.join(2)
+        sender.close()
+        spy.close(0)
+    print(f"\nteleop: {len(relayed)} frames relayed in 3 s, encoder input {rate:.1f} Hz; damping "
+          f"{1000 * (took if took is not None else np.inf):.0f} ms after the sender stopped")
+    assert abs(rate - 50.0) <= 5.0 and len(relayed) >= 100
+    assert [m for _, m in robot.modes][:2] == [Mode.HOLD, Mode.RUN]
+    assert robot.faults.count("robot: invalid") == 0
+    valid_sequence(robot.backend.received, robot.limits)
+    velocities = np.array([m.arrays[3] for m in relayed[5:]])  # after the first frame (no previous: zero)
+    np.testing.assert_allclose(np.median(velocities, axis=0), [0.2, 0.0, 0.0], atol=0.01)
+    for m in relayed[5:]:
+        t = m.arrays[0][0] / 0.2  # the motion's time, from its root position
+        expected = 0.1 * 2 * np.pi * 0.5 * np.cos(2 * np.pi * 0.5 * t) * np.linspace(-1, 1, len(default))
+        np.testing.assert_allclose(m.arrays[5], expected, atol=0.02)  # a backward difference over 20 ms
+    assert took is not None and time.monotonic() - stopped_at < 10
+    assert took <= 2 * TIMING.timeout_s + SLACK_S, f"damping {took:.2f} s after the teleop sender stopped"
+
+
+def test_start_up_waits_for_every_link_and_names_the_node_that_did_not_come_up(setup):
+    """Without the robot node nobody subscribes to the policy's command link: the start fails within its
+    timeout, naming the policy node and the link it waits on, and stops the nodes that did come up."""
+    cfg = DeployConfig(export=setup.export, model=setup.model, source=f"file:{setup.motion}", graph=free_graph(),
+                       timing=TIMING, max_step=100.0)
+    _, policy, encoder, source = build_nodes(cfg)
+    runtime = Runtime([policy, encoder, source], processes=False, start_timeout_s=3.0)
+    start = time.monotonic()
+    with pytest.raises(StartupError, match=r"node 'policy' is not up after 3 s: waiting for the robot node to "
+                                           r"subscribe to its command link \(tcp://127\.0\.0\.1:\d+\)"):
+        runtime.start()
+    assert time.monotonic() - start < 3.0 + 5.0
+    assert wait_for(lambda: len(runtime.dead()) == 3, 5.0) is not None, "nodes left running"
+    assert encoder.ready.is_set() and source.ready.is_set() and not policy.ready.is_set()
 
 
 # ---------------------------------------------------------------------------------------------- faults

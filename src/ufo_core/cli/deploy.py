@@ -15,7 +15,7 @@ MODEL_FILE = "robot_model.npz"
 
 def _line(statuses: dict[str, dict], now: float) -> str:
     parts = []
-    for name in ("source", "encoder", "policy", "robot"):
+    for name in ("source", "encoder", "policy", "robot", *(["dds-sim"] if "dds-sim" in statuses else [])):
         s = statuses.get(name)
         if s is None or now - s["received"] > 2.0:
             parts.append(f"[red]{name} silent[/]")
@@ -23,16 +23,24 @@ def _line(statuses: dict[str, dict], now: float) -> str:
         mode = f" {s['mode']}" if "mode" in s else ""
         lat = s.get("latency_ms", {})
         faults = sum(s["faults"].values())
+        lowcmd = s.get("backend", {}).get("lowcmd_hz")
         parts.append(f"{name}{mode} {s.get('rate_hz', 0):.0f} Hz {lat.get('p50', 0):.1f}/{lat.get('p99', 0):.1f} ms "
-                     f"proc {s['proc_ms']['p50']:.1f} ms" + (f" [yellow]{faults} faults[/]" if faults else ""))
+                     f"proc {s['proc_ms']['p50']:.1f} ms" + (f" lowcmd {lowcmd:.0f} Hz" if lowcmd is not None else "")
+                     + (f" [yellow]{faults} faults[/]" if faults else ""))
     return " │ ".join(parts)
 
 
 @friendly
 def deploy(
     export: Path = typer.Option(..., "--export", help="Export folder (written by `ufo export`)."),
-    target: str = typer.Option("sim", "--target", help="What is driven: sim (MuJoCo in real time); unitree is "
-                                                       "not available yet."),
+    target: str = typer.Option("sim", "--target", help="What is driven: sim (MuJoCo in real time) or unitree (a "
+                                                       "G1 over DDS; needs `pip install 'ufo[unitree]'`)."),
+    transport: str = typer.Option("direct", "--transport", help="For --target sim: direct (in the robot node) or "
+                                                                "dds (a sim robot behind Unitree's DDS interface "
+                                                                "on loopback, driven by the unitree backend)."),
+    interface: str = typer.Option(None, "--interface", help="unitree: the network interface on the robot's "
+                                                            "network (e.g. enp2s0); sim over DDS: loopback."),
+    dds_domain: int = typer.Option(0, "--dds-domain", help="DDS domain id (Unitree's robots use 0)."),
     source: str = typer.Option(..., "--source", help="file:MOTION (.npz/.csv), goal:POSES (.npz/.csv) or "
                                                      "teleop:ADDRESS (a ZeroMQ endpoint publishing FRAME messages)."),
     robot_model: Path = typer.Option(None, "--robot-model", help=f"Deploy model bundle (default: EXPORT/{MODEL_FILE}"
@@ -59,8 +67,12 @@ def deploy(
     from ufo_core.deploy.runtime import DeployConfig, Runtime, Supervisor, build_nodes
     from ufo_core.errors import UfoError
 
-    if target != "sim":
-        raise UfoError(f"--target {target}: only the sim robot exists so far (the Unitree backend is planned)")
+    if target == "unitree" or transport == "dds":
+        try:
+            import cyclonedds  # noqa: F401
+        except ImportError:
+            raise UfoError(f"--target {target} --transport {transport} speaks DDS and needs cyclonedds: "
+                           "pip install 'ufo[unitree]'") from None
     contract = Contract.read(export / CONTRACT_FILE)
     model = robot_model or export / MODEL_FILE
     if write_model or not model.is_file():
@@ -70,7 +82,8 @@ def deploy(
         console.print(f"wrote the deploy model of robot '{contract.robot.name}' → {model}")
     cfg = DeployConfig(export=export, model=model, source=source, graph=Graph.tcp(base_port=base_port),
                        timing=Timing(timeout_s=timeout_ms / 1000, max_age_s=timeout_ms / 2000, lockstep=lockstep),
-                       max_step=max_target_step, limit_margin=limit_margin, fps=fps, goal_hold_s=goal_hold, loop=loop)
+                       max_step=max_target_step, limit_margin=limit_margin, fps=fps, goal_hold_s=goal_hold, loop=loop,
+                       target=target, transport=transport, dds_domain=dds_domain, dds_interface=interface)
     nodes = build_nodes(cfg)
     supervisor = Supervisor(cfg.graph)
     keyboard = Keyboard(sys.stdin.fileno(), supervisor.send) if sys.stdin.isatty() else None
@@ -78,7 +91,13 @@ def deploy(
     from rich.live import Live
 
     start = time.monotonic()
-    runtime.start()
+    try:
+        runtime.start()
+    except UfoError:
+        supervisor.close()
+        if keyboard:
+            keyboard.close()
+        raise
     try:
         with Live(console=console, refresh_per_second=4, transient=False) as live:
             while not (keyboard and keyboard.quit) and not (duration and time.monotonic() - start > duration):

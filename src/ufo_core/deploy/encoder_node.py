@@ -61,6 +61,9 @@ class EncoderNode(Node):
                                  max_age_s=None if self.timing.lockstep else self.timing.max_age_s)
         self.n = len(self.contract.robot.joint_names)
 
+    def outputs(self) -> list[tuple[str, Publisher, str]]:
+        return [("latent", self.out, "policy")]
+
     def teardown(self) -> None:
         self.out.close()
         self.frames.close()

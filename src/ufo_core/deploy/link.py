@@ -8,7 +8,9 @@ whether a valid message arrived within `timeout_s`; every node turns an expired 
 behaviour (docs/deploy.md, "Faults").
 
 PUB/SUB rather than request/reply: a node that dies or stalls never blocks the others, and the newest
-message is the only one that matters (high-water marks are small, so a slow reader gets recent data).
+message is the only one that matters (high-water marks are small, so a slow reader gets recent data). The
+publisher is an XPUB socket, which also hears subscriptions: that is the start-up handshake's "ready" signal
+(`Publisher.has_subscriber`), since a message sent before its subscriber joined is lost.
 """
 
 from __future__ import annotations
@@ -32,12 +34,24 @@ def context() -> zmq.Context:
 
 class Publisher:
     def __init__(self, address: str, *, bind: bool = True):
-        self.socket = context().socket(zmq.PUB)
+        self.address = address
+        self.socket = context().socket(zmq.XPUB)
         self.socket.setsockopt(zmq.SNDHWM, _HWM)
         self.socket.setsockopt(zmq.LINGER, 0)
         (self.socket.bind if bind else self.socket.connect)(address)
         self.epoch = int.from_bytes(os.urandom(4), "little")
         self._seq: dict[MsgType, int] = {}
+        self._subscriptions = 0
+
+    def has_subscriber(self) -> bool:
+        """Whether a subscriber is connected and subscribed, so that what is sent now arrives. (XPUB passes
+        up the first subscription to a topic and the last unsubscription, so this counts 0 or 1.)"""
+        while True:
+            try:
+                event = self.socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return self._subscriptions > 0
+            self._subscriptions += 1 if event[:1] == b"\x01" else -1
 
     def send(self, msg_type: MsgType, arrays=(), *, text=None, ref: int = 0, seq: int | None = None) -> int:
         """Send and return the message's seq (the next one of its type unless `seq` repeats an earlier one)."""

@@ -1,8 +1,15 @@
-"""What every deploy node shares: the graph's addresses, a run loop that stops on an event, and a status
-message (rates, latencies, faults) published twice a second for `ufo deploy`'s status line.
+"""What every deploy node shares: the graph's addresses, a run loop that stops on an event, the start-up
+handshake, and a status message (rates, latencies, faults) published twice a second for `ufo deploy`'s status
+line.
 
 A node is configured in its constructor (plain, picklable values) and opens its sockets in `run`, so the same
 object runs in a thread (tests) or in its own process (`ufo deploy`, `multiprocessing` spawn).
+
+**Start-up.** Nodes start at once but come up at different speeds (loading ONNX Runtime and MuJoCo in a fresh
+process takes seconds), and a ZeroMQ message sent before its subscriber joined is lost, or queued until it is
+stale. So a node sets itself up, then waits until every one of its output links has a subscriber (the XPUB
+handshake, `Publisher.has_subscriber`), says it is ready, and streams only once the runtime has seen every
+node ready (`Startup.go`). What it is doing meanwhile is in `Startup.phase`, for the runtime's error message.
 """
 
 from __future__ import annotations
@@ -53,8 +60,26 @@ class Timing:
     lockstep_timeout_s: float = 5.0  # how long a lockstep robot waits before it damps
 
 
+class Startup:
+    """The handshake between the runtime and one node: `ready` (set by the node), `go` (set by the runtime
+    for every node at once) and `phase` (a short text the node updates), shared across processes."""
+
+    def __init__(self, ctx: Any, go: Any):
+        self.ready, self.go = ctx.Event(), go
+        self.phase = ctx.Array("c", 300)
+
+    def say(self, text: str) -> None:
+        self.phase.value = text.encode()[: len(self.phase) - 1]
+
+    def said(self) -> str:
+        return self.phase.value.decode(errors="replace")
+
+
 class Node:
     name = "node"
+    #: False for a node that stands for hardware, which runs from power-on whoever listens (the DDS sim robot:
+    #: the robot node waits for its state before it is ready itself).
+    waits_for_go = True
 
     def __init__(self, graph: Graph, timing: Timing):
         self.graph, self.timing = graph, timing
@@ -72,20 +97,48 @@ class Node:
         self.__dict__.update(state)
         self.faults, self.ready = FaultLog(self.name), threading.Event()
 
-    def run(self, stop: StopEvent) -> None:
+    def run(self, stop: StopEvent, startup: Startup) -> None:
         self._status = Publisher(self.graph.status, bind=False)
+        set_up = False
         try:
-            self.setup()
+            startup.say("setting up")
+            try:
+                self.setup()
+            except BaseException as exc:
+                startup.say(f"failed to set up: {type(exc).__name__}: {exc}")
+                raise
+            set_up = True
+            for link, publisher, peer in self.outputs():
+                while not publisher.has_subscriber():
+                    startup.say(f"waiting for the {peer} node to subscribe to its {link} link ({publisher.address})")
+                    if stop.is_set():
+                        return
+                    time.sleep(0.005)
+            startup.say("ready")
             self.ready.set()
+            startup.ready.set()
+            while self.waits_for_go and not startup.go.wait(0.05):
+                if stop.is_set():
+                    return
+            self.begin()
             while not stop.is_set():
                 self.step()
                 self._maybe_status()
         finally:
-            self.teardown()
+            if set_up:
+                self.teardown()
             self._status.close()
 
     def setup(self) -> None:
         raise NotImplementedError
+
+    def outputs(self) -> list[tuple[str, Publisher, str]]:
+        """The data links this node publishes, as (link, publisher, the node expected to subscribe): start-up
+        waits until each has a subscriber."""
+        return []
+
+    def begin(self) -> None:
+        """Called once every node is ready, just before the first step: where a node's clock starts."""
 
     def step(self) -> None:
         """One pass of the node's loop; it must return within a few milliseconds so that stop is seen."""

@@ -59,6 +59,9 @@ class PolicyNode(Node):
         self.pending: Message | None = None
         self.latent_was_alive = False
 
+    def outputs(self) -> list[tuple[str, Publisher, str]]:
+        return [("command", self.out, "robot")]
+
     def teardown(self) -> None:
         for sock in (self.out, self.states, self.latents):
             sock.close()

@@ -50,11 +50,17 @@ class RobotNode(Node):
         self.last_good = 0.0
         self.streak = 0
         self.state_seqs: set[int] = set()  # seqs of the states published for the current step
+
+    def outputs(self) -> list[tuple[str, Publisher, str]]:
+        return [("state", self.out, "policy")]
+
+    def begin(self) -> None:
         self.deadline = time.monotonic()
 
     def teardown(self) -> None:
         for sock in (self.out, self.commands, self.control):
             sock.close()
+        self.backend.close()
 
     # ------------------------------------------------------------------ the loop
     def step(self) -> None:
@@ -162,10 +168,9 @@ class RobotNode(Node):
             try:
                 lin = np.asarray(msg.text.get("lin_vel", [0, 0, 0]), dtype=np.float64).reshape(3)
                 ang = np.asarray(msg.text.get("ang_vel", [0, 0, 0]), dtype=np.float64).reshape(3)
-            except (TypeError, ValueError):
-                self.faults.add("robot: invalid control", f"push {msg.text}")
-                return
-            self.backend.push(lin, ang)
+                self.backend.push(lin, ang)
+            except (TypeError, ValueError) as exc:
+                self.faults.add("robot: invalid control", f"push {msg.text}: {exc}")
         else:
             self.faults.add("robot: invalid control", f"unknown op {op!r}")
 
@@ -180,4 +185,4 @@ class RobotNode(Node):
     def status(self) -> dict:
         m = self.commands.meter
         return {"mode": self.mode.name, "step": self.step_index, "rate_hz": m.rate(),
-                "latency_ms": {"p50": m.latency_ms(50), "p99": m.latency_ms(99)}}
+                "latency_ms": {"p50": m.latency_ms(50), "p99": m.latency_ms(99)}, "backend": self.backend.status()}

@@ -1,14 +1,16 @@
 """The simulated robot backend: MuJoCo stepping the deploy model at the contract's physics rate with the
 training PD (Kp, Kd and effort limits of the contract, in the model's actuators), pushes injectable.
 
-It is the `Backend` the robot node drives; a hardware backend offers the same methods.
+It is the `Backend` the robot node drives; a hardware backend (`ufo_core.deploy.unitree`) offers the same
+methods. The DDS-speaking sim robot (`ufo_core.deploy.dds_sim`) drives it with a low-level command's own PD
+(`apply_pd`) instead.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import mujoco
 import numpy as np
@@ -25,7 +27,9 @@ class Backend(Protocol):
     def command(self, targets: np.ndarray) -> None: ...
     def damp(self) -> None: ...
     def advance(self) -> None: ...
-    def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None: ...
+    def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None: ...  # ValueError: not possible here
+    def status(self) -> dict[str, Any]: ...  # for the robot node's status message
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -78,6 +82,13 @@ class SimRobot:
         if self.record:
             self.received.append((self.data.time, None))
 
+    def apply_pd(self, q: np.ndarray, dq: np.ndarray, kp: np.ndarray, kd: np.ndarray, tau: np.ndarray) -> None:
+        """A motor driver's PD, per joint (contract order): τ = kp (q* − q) + kd (q̇* − q̇) + τ_ff, clamped at the
+        effort limit by the actuators; the affine actuator takes it exactly (bias kd·q̇* + τ_ff, −kp, −kd)."""
+        self._set_pd(np.asarray(kp, dtype=np.float64),
+                     np.stack([np.asarray(kd) * dq + tau, -np.asarray(kp), -np.asarray(kd)], axis=-1))
+        self.data.ctrl[self.model.actuators] = q
+
     def _set_pd(self, gain: np.ndarray, bias: np.ndarray) -> None:
         m = self.model.model
         m.actuator_gainprm[self.model.actuators, 0] = gain
@@ -92,3 +103,9 @@ class SimRobot:
         self.data.qvel[:2] += np.asarray(lin_vel, dtype=np.float64)[:2]
         self.data.qvel[3:6] += np.asarray(ang_vel, dtype=np.float64)
         mujoco.mj_forward(self.model.model, self.data)
+
+    def status(self) -> dict[str, Any]:
+        return {"sim_time": float(self.data.time)}
+
+    def close(self) -> None:
+        """Nothing to release: the simulation lives in this process's memory."""

@@ -146,6 +146,11 @@ class SourceNode(Node):
             self.clock = Subscriber("source ← state", self.graph.state, MsgType.STATE, self.faults,
                                     timeout_s=float("inf"))
             self.inputs.append(self.clock)
+
+    def outputs(self) -> list[tuple[str, Publisher, str]]:
+        return [("frame", self.out, "encoder")]
+
+    def begin(self) -> None:
         self.deadline = time.monotonic()
 
     def teardown(self) -> None:

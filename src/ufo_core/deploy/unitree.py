@@ -1,0 +1,241 @@
+"""The `unitree` robot backend: Unitree's low-level DDS interface (G1; the "hg" messages of `unitree_hg`).
+
+The robot node drives it like the sim robot (`Backend`): `command` hands it a validated joint target at the
+policy's rate, `damp` switches to damping. A writer thread publishes `LowCmd_` on `rt/lowcmd` at 500 Hz,
+Unitree's low-level rate, repeating the latest target between policy steps, each command carrying the
+`mode_machine` of the latest `LowState_` and its CRC. Nothing is sent before a `LowState_` has told the
+machine mode (the robot ignores commands with another one).
+
+The writer keeps its own watchdog, the safety layer's rule (docs/deploy.md, "Faults"): a running target not
+renewed within the timeout becomes damping (Kp 0, the contract's Kd, target velocity and torque 0), so the robot
+damps even if the robot node's loop itself stalls; damping also follows when `rt/lowstate` falls silent.
+Before the first command (HOLD) it ramps the PD target from the measured pose to the default pose over
+`ramp_s`, as Unitree's examples do, rather than jumping there.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ufo_core.deploy.contract import Contract, ContractError
+from ufo_core.deploy.dds import COMMAND_WRITER_QOS, DEFAULT_DOMAIN, STATE_READER_QOS, close, participant
+from ufo_core.deploy.unitree_hg import LOWCMD_TOPIC, LOWSTATE_TOPIC, NUM_MOTORS, LowCmd_, LowState_, MotorCmd_, signed
+from ufo_core.errors import UfoError
+
+#: G1 29-DoF: joint name → motor index in `LowCmd_.motor_cmd` / `LowState_.motor_state`. Source: Unitree's
+#: public SDK, `G1JointIndex` in unitree_sdk2_python `example/g1/low_level/g1_low_level_example.py` (the order
+#: of unitree_sdk2's C++ G1 examples too); the names are the G1 URDF/MJCF joint names that ufo's `g1` spec uses.
+G1_29DOF_MOTORS: dict[str, int] = {
+    "left_hip_pitch_joint": 0, "left_hip_roll_joint": 1, "left_hip_yaw_joint": 2, "left_knee_joint": 3,
+    "left_ankle_pitch_joint": 4, "left_ankle_roll_joint": 5,
+    "right_hip_pitch_joint": 6, "right_hip_roll_joint": 7, "right_hip_yaw_joint": 8, "right_knee_joint": 9,
+    "right_ankle_pitch_joint": 10, "right_ankle_roll_joint": 11,
+    "waist_yaw_joint": 12, "waist_roll_joint": 13, "waist_pitch_joint": 14,
+    "left_shoulder_pitch_joint": 15, "left_shoulder_roll_joint": 16, "left_shoulder_yaw_joint": 17,
+    "left_elbow_joint": 18, "left_wrist_roll_joint": 19, "left_wrist_pitch_joint": 20, "left_wrist_yaw_joint": 21,
+    "right_shoulder_pitch_joint": 22, "right_shoulder_roll_joint": 23, "right_shoulder_yaw_joint": 24,
+    "right_elbow_joint": 25, "right_wrist_roll_joint": 26, "right_wrist_pitch_joint": 27,
+    "right_wrist_yaw_joint": 28,
+}
+MOTOR_TABLES: dict[str, dict[str, int]] = {"g1": G1_29DOF_MOTORS}
+COMMAND_HZ = 500.0
+MODE_PR = 0  # ankles commanded as pitch/roll joints (1 would be the A/B motor pair), the joints policies use
+MOTOR_ON = 1
+
+
+class UnitreeError(UfoError):
+    """The Unitree backend cannot drive the robot as asked (no state from the robot, an unmapped joint)."""
+
+
+def motor_indices(contract: Contract) -> np.ndarray:
+    """The robot's motor index of each contract joint, in the contract's order. Every motor of the table must
+    be driven: a motor nobody commands would be sent mode 0 (off) and hang limp."""
+    name = contract.robot.name
+    table = MOTOR_TABLES.get(name)
+    if table is None:
+        raise ContractError(f"robot '{name}' has no Unitree motor table; the unitree backend drives "
+                            f"{sorted(MOTOR_TABLES)} (add the robot's table to ufo_core.deploy.unitree.MOTOR_TABLES)")
+    joints = list(contract.robot.joint_names)
+    unknown = [j for j in joints if j not in table]
+    if unknown:
+        raise ContractError(f"robot.joint_names: {unknown} are not motors of Unitree's {name} (its joints: "
+                            f"{list(table)}); the export's robot spec must use Unitree's joint names")
+    undriven = [j for j in table if j not in joints]
+    if undriven:
+        raise ContractError(f"robot.joint_names: the policy does not drive {undriven} of the {name}; export a "
+                            f"policy for every motor of the robot")
+    return np.array([table[j] for j in joints], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class UnitreeSettings:
+    """How the backend joins the robot's DDS domain and paces its commands (picklable, for a node process)."""
+
+    domain_id: int = DEFAULT_DOMAIN
+    interface: str | None = None  # the NIC on the robot's network; "loopback" for the DDS sim robot
+    timeout_s: float = 0.1  # a running target not renewed for this long becomes damping
+    state_timeout_s: float = 5.0  # how long to wait for the robot's first LowState
+    ramp_s: float = 2.0  # HOLD: time to move the target from the measured pose to the default pose
+    command_hz: float = COMMAND_HZ
+
+
+class UnitreeBackend:
+    """The robot node's `Backend` for a Unitree robot over DDS (see the module docstring)."""
+
+    def __init__(self, contract: Contract, settings: UnitreeSettings):
+        c = contract
+        self.settings, self.motors = settings, motor_indices(c)
+        self.kp, self.kd = np.asarray(c.robot.kp, dtype=np.float64), np.asarray(c.robot.kd, dtype=np.float64)
+        self.default = np.asarray(c.robot.default_pos, dtype=np.float64)
+        # the robot node ticks at the physics rate to poll its command link; the robot's own clock is its own
+        self.decimation = round(c.control.physics_hz / c.control.control_hz)
+        self.tick_s = 1.0 / c.control.physics_hz
+        self._lock = threading.Lock()
+        self._kind = "hold"  # hold (ramp to the default pose) | run (the policy's target) | damp
+        self._target = self.default.copy()
+        self._last_command = 0.0
+        self._hold: tuple[float, np.ndarray] | None = None  # (start, measured pose) of the HOLD ramp
+        self._state: LowState_ | None = None
+        self._state_time = 0.0
+        self.sent = 0
+        self.watchdog_damps = 0
+        self._send_times: deque[float] = deque(maxlen=500)
+        self._error: BaseException | None = None
+        self._dp = participant(settings.domain_id, settings.interface)
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+
+        self._cmd_topic = Topic(self._dp, LOWCMD_TOPIC, LowCmd_)
+        self._state_topic = Topic(self._dp, LOWSTATE_TOPIC, LowState_)
+        self._writer = DataWriter(self._dp, self._cmd_topic, COMMAND_WRITER_QOS)
+        self._reader = DataReader(self._dp, self._state_topic, STATE_READER_QOS)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="unitree-lowcmd", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + settings.state_timeout_s
+        while self._state is None and time.monotonic() < deadline and self._thread.is_alive():
+            time.sleep(0.01)
+        if self._state is None:
+            self.close()
+            where = f"DDS domain {settings.domain_id}, interface {settings.interface or 'Cyclone default'}"
+            raise UnitreeError(f"no {LOWSTATE_TOPIC} message ({where}) within {settings.state_timeout_s:g} s, so "
+                               "mode_machine is unknown and no command is sent: is the robot on, is --interface the "
+                               "NIC on the robot's network (192.168.123.x on a G1), is --dds-domain right?"
+                               + (f" (the writer failed: {self._error!r})" if self._error else ""))
+
+    @classmethod
+    def open(cls, contract_path: str, settings: UnitreeSettings) -> UnitreeBackend:
+        """From files (picklable arguments, for a node process)."""
+        return cls(Contract.read(contract_path), settings)
+
+    # ------------------------------------------------------------------ the Backend interface
+    def state(self) -> dict[str, np.ndarray]:
+        """The robot's joints (contract order) and its IMU (pelvis) from the latest LowState. The root position
+        is not measured on the robot (zeros: no observation of the policy reads it)."""
+        with self._lock:
+            s = self._state
+        motors = [s.motor_state[i] for i in self.motors]
+        imu = s.imu_state
+        return {"joint_pos": np.array([m.q for m in motors]), "joint_vel": np.array([m.dq for m in motors]),
+                "root_quat": np.array(imu.quaternion, dtype=np.float64),
+                "base_ang_vel": np.array(imu.gyroscope, dtype=np.float64), "root_pos": np.zeros(3)}
+
+    def command(self, targets: np.ndarray) -> None:
+        with self._lock:
+            self._target = np.array(targets, dtype=np.float64)
+            self._kind = "run"
+            self._last_command = time.monotonic()
+
+    def damp(self) -> None:
+        with self._lock:
+            self._kind = "damp"
+
+    def advance(self) -> None:
+        """One tick of the robot node: the robot runs on its own clock, so only check that the writer runs."""
+        if not self._thread.is_alive():
+            raise UnitreeError(f"the {LOWCMD_TOPIC} writer stopped: {self._error!r}")
+
+    def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None:
+        raise ValueError("a real robot cannot be pushed by a message (push it by hand, in the harness)")
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            gaps = np.diff(np.asarray(self._send_times))
+            state_age = time.monotonic() - self._state_time
+            machine = self._state.mode_machine if self._state is not None else None
+            return {"lowcmd_hz": 1.0 / float(np.median(gaps)) if gaps.size else 0.0, "lowcmd_sent": self.sent,
+                    "mode_machine": machine, "lowstate_age_ms": 1000.0 * state_age, "writer": self._kind,
+                    "writer_damps": self.watchdog_damps}
+
+    def close(self) -> None:
+        """Damp, let a few damping commands go out (the robot keeps the last one it got), then stop."""
+        if self._thread.is_alive() and self._state is not None:
+            self.damp()
+            time.sleep(5.0 / self.settings.command_hz)
+        self._stop.set()
+        self._thread.join(1.0)
+        close(self._reader, self._writer, self._state_topic, self._cmd_topic, self._dp)
+
+    # ------------------------------------------------------------------ the writer thread
+    def _run(self) -> None:
+        period = 1.0 / self.settings.command_hz
+        deadline = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                deadline += period
+                pause = deadline - time.monotonic()
+                if pause > 0:
+                    time.sleep(pause)
+                elif pause < -10 * period:  # far behind (the machine stalled): restart the schedule from now
+                    deadline = time.monotonic()
+                self._read_states()
+                msg = self._compose(time.monotonic())
+                if msg is not None:
+                    self._writer.write(msg)
+                    with self._lock:
+                        self.sent += 1
+                        self._send_times.append(time.monotonic())
+        except BaseException as exc:  # reported by advance(), which ends the robot node
+            self._error = exc
+
+    def _read_states(self) -> None:
+        newest = None
+        for sample in self._reader.take(8):
+            if isinstance(sample, LowState_):
+                newest = sample
+        if newest is not None:
+            with self._lock:
+                self._state, self._state_time = newest, time.monotonic()
+
+    def _compose(self, now: float) -> LowCmd_ | None:
+        """This tick's command: None until a LowState told mode_machine."""
+        with self._lock:
+            if self._state is None:
+                return None
+            machine, measured = self._state.mode_machine, self._state.motor_state
+            silent = now - self._state_time > self.settings.timeout_s
+            if self._kind == "run" and (now - self._last_command > self.settings.timeout_s or silent):
+                self._kind = "damp"
+                self.watchdog_damps += 1
+            kind, target = self._kind, self._target
+        kp = self.kp
+        if kind == "hold":
+            if self._hold is None:
+                self._hold = (now, np.array([measured[i].q for i in self.motors]))
+            start, origin = self._hold
+            ratio = min(1.0, (now - start) / self.settings.ramp_s) if self.settings.ramp_s > 0 else 1.0
+            target = origin + ratio * (self.default - origin)
+        elif kind == "damp":
+            kp = np.zeros_like(self.kp)
+        motor_cmd = [MotorCmd_() for _ in range(NUM_MOTORS)]
+        q = target.tolist() if kind != "damp" else [measured[i].q for i in self.motors]
+        for i, qi, kpi, kdi in zip(self.motors.tolist(), q, kp.tolist(), self.kd.tolist(), strict=True):
+            motor_cmd[i] = MotorCmd_(mode=MOTOR_ON, q=qi, dq=0.0, tau=0.0, kp=kpi, kd=kdi)
+        return signed(LowCmd_(mode_pr=MODE_PR, mode_machine=machine, motor_cmd=motor_cmd))
