@@ -245,7 +245,7 @@ def test_capacity_in_bytes_is_sized_from_the_first_step_and_survives_a_state_rou
 
 def test_a_byte_budget_below_two_vector_steps_names_the_setting() -> None:
     buf = ReplayBuffer(None, 4, CPU, max_bytes=100)
-    with pytest.raises(ValueError, match="train.buffer_gb"):
+    with pytest.raises(ValueError, match=r"train\.buffer_gb"):
         _fill(buf, 1)
     with pytest.raises(ValueError, match="either in transitions or in bytes"):
         ReplayBuffer(8, 4, CPU, max_bytes=100)
