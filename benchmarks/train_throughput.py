@@ -9,7 +9,8 @@ Printed and written (JSON, with a profile table per mode next to it): env steps/
 steps/s, FLOPs per update (counted with torch's FLOP formulas on one eager update) and the achieved TFLOP/s,
 the card's measured dense matmul peak (TF32 and BF16), peak GPU memory, and the memory of parameters,
 optimizer state and replay. Modes: "eager-fp32" (train.cuda_graphs=false, float32), "graphs-fp32" (the step
-replayed as a CUDA graph, float32), "graphs-bf16" (the graph with bfloat16 hidden layers).
+replayed as a CUDA graph, float32), "graphs-bf16" (the graph with bfloat16 hidden layers),
+"graphs-bf16-compiled" (the same with torch.compile'd networks inside the graph).
 
 The numerics check: from one filled replay buffer and one initial agent state, the same seeded updates run
 in the eager float32 learner and in each fast path; every loss is compared update by update, over the first 8
@@ -35,8 +36,9 @@ from ufo_core.train.config import resolve_run_config
 from ufo_core.train.trainer import Trainer
 from ufo_core.versions import simulator_line
 
-MODES = {"eager-fp32": (False, "float32"), "graphs-fp32": (True, "float32"), "graphs-bf16": (True, "bfloat16")}
-TOLERANCE = {"eager-fp32": 1e-4, "graphs-fp32": 1e-4, "graphs-bf16": 5e-2}  # relative, first JUDGED updates
+MODES = {"eager-fp32": (False, "float32", False), "graphs-fp32": (True, "float32", False),
+         "graphs-bf16": (True, "bfloat16", False), "graphs-bf16-compiled": (True, "bfloat16", True)}
+TOLERANCE = {"eager-fp32": 1e-4, "graphs-fp32": 1e-4, "graphs-bf16": 5e-2, "graphs-bf16-compiled": 5e-2}
 JUDGED = 8
 LOSSES = ("fb_loss", "ortho_loss", "disc_loss", "critic_loss", "aux_critic_loss", "actor_loss", "te_loss")
 
@@ -92,7 +94,7 @@ def main() -> None:
 
 
 def run_config(args, mode: str, *, env_steps: int):
-    graphs, precision = MODES[mode]
+    graphs, precision, compiled = MODES[mode]
     agent_cls = get_registry().agent(args.algo)
     args.run_dir.mkdir(parents=True, exist_ok=True)
     manifest = args.run_dir / "lafan1.yaml"
@@ -100,6 +102,7 @@ def run_config(args, mode: str, *, env_steps: int):
         {"name": "lafan1", "paths": [str(args.lafan.resolve())], "fps": 30, "format": "csv"}]}))
     sets = [f"env.backend={args.backend}", f"env.num_envs={args.num_envs}", "train.eval_every=0",
             "train.tensorboard=false", f"train.cuda_graphs={str(graphs).lower()}", f"train.precision={precision}",
+            f"train.compile={str(compiled).lower()}",
             f"train.env_steps={env_steps}", *args.sets]
     cfg = resolve_run_config(algo=args.algo, robot="g1", preset=args.preset, presets=agent_cls.presets(),
                              agent_config=agent_cls.Config, data=str(manifest), sets=sets)
@@ -247,8 +250,8 @@ def numerics(args, base: Trainer, fast_modes: list[str]) -> dict:
     report = {}
     for mode in fast_modes:
         cfg, agent_cls = run_config(args, mode, env_steps=10**9)
-        graphs, precision = MODES[mode]
-        ctx = dataclasses.replace(base.ctx, cuda_graphs=graphs and torch.cuda.is_available(),
+        graphs, precision, compiled = MODES[mode]
+        ctx = dataclasses.replace(base.ctx, cuda_graphs=graphs and torch.cuda.is_available(), compile=compiled,
                                   compute_dtype=torch.bfloat16 if precision == "bfloat16" else None)
         agent = agent_cls(agent_cls.Config.from_data(cfg.agent, source="agent"), ctx)
         agent.load_state_dict(copy.deepcopy(start_agent))

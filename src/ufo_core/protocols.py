@@ -77,6 +77,8 @@ class AgentContext:
     cuda_graphs: bool = False
     #: the networks' hidden-layer precision (`ufo_core.nn.precision`); None: float32; an agent may ignore it
     compute_dtype: torch.dtype | None = None
+    #: compile the networks for the learn step (`ufo_core.nn.precision.compile_networks`); may be ignored
+    compile: bool = False
 
 
 @runtime_checkable

@@ -91,9 +91,11 @@ def _config() -> FBConfig:
     })
 
 
-def _new_agent() -> FBAgent:
+def _new_agent(compute_dtype: torch.dtype | None = None) -> FBAgent:
+    """`compute_dtype`: the learner's fast path as far as a CPU runs it (bfloat16 hidden layers; CUDA graphs
+    need a GPU, and benchmarks/train_throughput.py checks them against this eager learner)."""
     ctx = AgentContext(obs_dims={"state": S}, action_dim=A, aux_names=(), device=torch.device("cpu"), seed=SEED,
-                       expert=None)
+                       expert=None, compute_dtype=compute_dtype)
     with torch.random.fork_rng():  # network initialisation draws from the global generator
         torch.manual_seed(SEED)
         return FBAgent(_config(), ctx)
@@ -128,8 +130,8 @@ class Setup:
     rho: np.ndarray  # (S,) distribution of the next states the FB loss samples
 
 
-@pytest.fixture(scope="module")
-def setup() -> Iterator[Setup]:
+@pytest.fixture(scope="module", params=[None, torch.bfloat16], ids=["float32", "bfloat16"])
+def setup(request: pytest.FixtureRequest) -> Iterator[Setup]:
     # One thread for this module: with networks this small it is the fastest setting (more threads only add
     # synchronisation, and oversubscribed cores make it many times slower), and the trained agent then does
     # not depend on the machine's core count.
@@ -137,14 +139,14 @@ def setup() -> Iterator[Setup]:
     torch.set_num_threads(1)
     try:
         replay, cells = _collect()
-        agent = _new_agent()
+        agent = _new_agent(request.param)
         for _ in range(UPDATES):
             agent.update(replay)
         batch = replay.sample(INFERENCE_SAMPLES, generator=torch.Generator().manual_seed(SEED + 2),
                               next_keys=("obs/state",))
         samples = batch["next/obs/state"]
         rho = np.bincount(cells[1:].ravel(), minlength=S) / cells[1:].size  # successors of every stored row
-        yield Setup(agent, _new_agent(), samples, samples.argmax(-1).numpy(), rho)
+        yield Setup(agent, _new_agent(request.param), samples, samples.argmax(-1).numpy(), rho)
     finally:
         torch.set_num_threads(threads)
 

@@ -150,9 +150,11 @@ def _config(geometry: str = "free", pseudo_goals: str = "in_batch") -> TeCHConfi
     })
 
 
-def _new_agent(cfg: TeCHConfig, seed: int) -> TeCHAgent:
+def _new_agent(cfg: TeCHConfig, seed: int, compute_dtype: torch.dtype | None = None) -> TeCHAgent:
+    """`compute_dtype`: the learner's fast path as far as a CPU runs it (bfloat16 hidden layers; CUDA graphs
+    need a GPU, and benchmarks/train_throughput.py checks them against this eager learner)."""
     ctx = AgentContext(obs_dims={"state": S}, action_dim=2, aux_names=(), device=torch.device("cpu"), seed=seed,
-                       expert=None)
+                       expert=None, compute_dtype=compute_dtype)
     with torch.random.fork_rng():  # network initialisation draws from the global generator
         torch.manual_seed(seed)
         return TeCHAgent(cfg, ctx)
@@ -181,12 +183,12 @@ def _collect(seed: int, steps: int, latents: Callable[[], torch.Tensor] | None =
     return replay
 
 
-def train(geometry: str = "free", pseudo_goals: str = "in_batch", *, seed: int = SEED, rl: bool = True
-          ) -> tuple[TeCHAgent, TeCHAgent]:
+def train(geometry: str = "free", pseudo_goals: str = "in_batch", *, seed: int = SEED, rl: bool = True,
+          compute_dtype: torch.dtype | None = None) -> tuple[TeCHAgent, TeCHAgent]:
     """(trained agent, untrained agent of the same initialisation): TE-only pretraining, then (if `rl`) RL
     with stored latents of the training goals."""
     cfg = _config(geometry, pseudo_goals)
-    agent = _new_agent(cfg, seed)
+    agent = _new_agent(cfg, seed, compute_dtype)
     pretrain = _collect(seed, STEPS - 1)
     for _ in range(TE_UPDATES):
         agent.update(pretrain)
@@ -198,7 +200,7 @@ def train(geometry: str = "free", pseudo_goals: str = "in_batch", *, seed: int =
         for _ in range(RL_UPDATES):
             agent.update(replay)
         assert agent.rl_started
-    return agent, _new_agent(cfg, seed)
+    return agent, _new_agent(cfg, seed, compute_dtype)
 
 
 # ---------------------------------------------------------------------------------------- exact answers
@@ -267,9 +269,9 @@ def one_thread() -> Iterator[None]:
         torch.set_num_threads(threads)
 
 
-@pytest.fixture(scope="module")
-def free(one_thread: None) -> Run:
-    return Run(*train("free", "in_batch"))
+@pytest.fixture(scope="module", params=[None, torch.bfloat16], ids=["float32", "bfloat16"])
+def free(one_thread: None, request: pytest.FixtureRequest) -> Run:
+    return Run(*train("free", "in_batch", compute_dtype=request.param))
 
 
 # ------------------------------------------------------------------------------------------------ tests

@@ -16,7 +16,7 @@ from torch import Tensor, nn
 
 from ufo_core.deploy.contract import ACTION_OUTPUT, LATENT_INPUT
 from ufo_core.nn import LatentEncoder, ObsNormalizer
-from ufo_core.nn.precision import set_compute_dtype
+from ufo_core.nn.precision import eager_float32
 
 
 class ExportModule(nn.Module):
@@ -57,10 +57,10 @@ class InputNormalizer(nn.Module):
 
 
 def _frozen(module: nn.Module) -> nn.Module:
-    """A float32 CPU copy: a policy trained with bfloat16 hidden layers deploys in float32 (ONNX Runtime's
-    CPU kernels, and the torch check of the export, are float32)."""
+    """An eager float32 CPU copy: a policy trained with bfloat16 hidden layers or compiled ones deploys in
+    float32 (ONNX Runtime's CPU kernels, and the torch check of the export, are float32)."""
     frozen = copy.deepcopy(module).cpu().eval().requires_grad_(False)
-    set_compute_dtype(frozen, None)
+    eager_float32(frozen)
     return frozen
 
 

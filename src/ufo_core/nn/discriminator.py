@@ -17,6 +17,8 @@ from ufo_core.nn.precision import MixedPrecisionNetwork, widen
 class Discriminator(MixedPrecisionNetwork):
     """MLP on concat[z, obs] -> one logit per sample, shape (B, 1)."""
 
+    compilable = False  # the gradient penalty differentiates its input gradient (no double backward compiled)
+
     def __init__(self, obs_dim: int, z_dim: int, *, hidden: int, hidden_layers: int) -> None:
         super().__init__()
         if hidden_layers < 1:
@@ -28,7 +30,7 @@ class Discriminator(MixedPrecisionNetwork):
         self.net = nn.Sequential(*layers)
         self.apply(init_weights)
 
-    def forward(self, obs: Tensor, z: Tensor) -> Tensor:
+    def compute(self, obs: Tensor, z: Tensor) -> Tensor:
         *hidden, head = self.net
         x = torch.cat([z, obs], dim=-1)
         with self.hidden_precision(x):

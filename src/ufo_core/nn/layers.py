@@ -157,7 +157,7 @@ class ResidualEnsemble(MixedPrecisionNetwork):
             Block(ensemble, hidden, out_dim, activation=False),
         )
 
-    def forward(self, obs: Tensor, z: Tensor, action: Tensor) -> Tensor:
+    def compute(self, obs: Tensor, z: Tensor, action: Tensor) -> Tensor:
         """Inputs are (B, ·) and shared by all members (per-member (ensemble, B, ·) inputs also work)."""
         *hidden, head = self.trunk
         with self.hidden_precision(obs):
@@ -182,7 +182,7 @@ class ResidualActor(MixedPrecisionNetwork):
             Block(1, hidden, action_dim, activation=False),
         )
 
-    def forward(self, obs: Tensor, z: Tensor) -> Tensor:
+    def compute(self, obs: Tensor, z: Tensor) -> Tensor:
         *hidden, head = self.trunk
         with self.hidden_precision(obs):
             x = torch.cat([self.embed_s(obs), self.embed_z(torch.cat([obs, z], dim=-1))], dim=-1)
@@ -252,7 +252,7 @@ class LatentEncoder(MixedPrecisionNetwork):
         self.norm = norm
         self.apply(init_weights)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def compute(self, x: Tensor) -> Tensor:
         *hidden, head = self.net
         with self.hidden_precision(x):
             for layer in hidden:

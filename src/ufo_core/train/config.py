@@ -48,6 +48,9 @@ class TrainConfig(StrictModel):
     #: the networks' hidden layers in "bfloat16" (output layers, losses and optimizer state stay float32;
     #: docs/training.md gives the measured speed and the numerics check) or "float32"
     precision: Literal["float32", "bfloat16"] = "float32"
+    #: compile the networks for the gradient steps (torch.compile: fused elementwise kernels; the first
+    #: updates take minutes to compile). Acting and evaluation stay eager
+    compile: bool = False
     #: cap this process's PyTorch GPU memory (e.g. 24 to check that a preset fits a 24 GB card); the
     #: simulator's own buffers (MuJoCo-Warp) are allocated outside PyTorch and are not counted
     gpu_memory_gb: float | None = Field(None, gt=0)

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 from ufo_core.export.modules import EncoderExport, ExportModule, PolicyExport
 from ufo_core.nn import Critic, LatentEncoder, Optimizers, check_aux_scaling, concat, sample_action
 from ufo_core.nn.config import LatentAgentConfig
-from ufo_core.nn.precision import set_compute_dtype
+from ufo_core.nn.precision import compile_networks, compiled_calls, set_compute_dtype
 from ufo_core.protocols import AgentContext
 from ufo_core.train.cuda_graph import GraphedStep
 from ufo_core.train.latent import RolloutLatents, ZBuffer
@@ -64,7 +64,10 @@ class LatentActorCritic:
         self.optimizers = Optimizers(groups, clip_grad_norm=self.cfg.clip_grad_norm)
         self.obs_keys = sorted(self.nets.normalizer.norms.keys())
         set_compute_dtype(self.nets, self.ctx.compute_dtype)
-        self._learner = GraphedStep(self._learn, enabled=self.ctx.cuda_graphs, generators=[self.generator])
+        if self.ctx.compile:
+            compile_networks(self.nets)
+        self._learner = GraphedStep(self._compiled_learn if self.ctx.compile else self._learn,
+                                    enabled=self.ctx.cuda_graphs, generators=[self.generator])
         self._fresh_latents: Tensor | None = None  # the training latents `_learn` mixed, for the z buffer
 
     # ------------------------------------------------------------------ learning
@@ -74,6 +77,10 @@ class LatentActorCritic:
         if self._fresh_latents is not None:
             self.z_buffer.add(self._fresh_latents)
         return metrics
+
+    def _compiled_learn(self, inputs: dict[str, Tensor]) -> dict[str, Tensor]:
+        with compiled_calls():
+            return self._learn(inputs)
 
     def _draw(self, replay: ReplayBuffer) -> tuple[dict[str, Tensor], Any]:
         """(inputs, key): this update's raw batch as flat named tensors on the device, and the Python state

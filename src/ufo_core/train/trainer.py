@@ -111,7 +111,8 @@ class Trainer:
         self.ctx = AgentContext(obs_dims=self.env.observation_dims, action_dim=self.env.spec.num_joints,
                                 aux_names=self.aux_names, device=self.device, seed=seed, expert=self.expert,
                                 cuda_graphs=t.cuda_graphs and self.device.type == "cuda" and not dist.group,
-                                compute_dtype=torch.bfloat16 if t.precision == "bfloat16" else None)
+                                compute_dtype=torch.bfloat16 if t.precision == "bfloat16" else None,
+                                compile=t.compile)
         self.agent = agent_cls(agent_cls.Config.from_data(cfg.agent, source="agent"), self.ctx)
         self.replicas = Replicas(self.agent, dist)
         self.replicas.broadcast()  # every rank starts from rank 0's networks
