@@ -45,6 +45,12 @@ class GraphedStep:
         self._recorded: dict[Hashable, _Recorded] = {}
         self._calls: dict[Hashable, int] = {}
 
+    def reset(self) -> None:
+        """Forget the recorded graphs (they point at tensors a state load may have replaced, e.g. optimizer
+        moments); the next calls warm up and record again."""
+        self._recorded.clear()
+        self._calls.clear()
+
     def __call__(self, inputs: dict[str, Tensor], key: Hashable = None) -> dict[str, Tensor]:
         if not self.enabled:
             return self.step(inputs)

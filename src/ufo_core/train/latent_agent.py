@@ -210,6 +210,7 @@ class LatentActorCritic:
                 "rollout": self.rollout.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._learner.reset()
         self.nets.load_state_dict(state["nets"])
         self.optimizers.load_state_dict(state["optimizers"])
         self.generator.set_state(state["generator"].cpu())
