@@ -11,7 +11,7 @@ from rich.table import Table
 
 from ufo_core.cli.common import console, friendly, load_robot
 
-app = typer.Typer(help="Motion data: inspect, import, fetch.", no_args_is_help=True)
+app = typer.Typer(help="Motion data: inspect, import, fetch, retarget, check.", no_args_is_help=True)
 
 
 @app.command("inspect")
@@ -115,6 +115,90 @@ def fetch(name: str = typer.Argument(None, help="Dataset name (see --list)."),
                                progress=lambda done, total: progress.update(task, completed=done, total=total))
     console.print(f"{name}: {len(result.downloaded)} downloaded, {len(result.skipped)} already present, "
                   f"in {result.directory}")
+
+
+@app.command("retarget")
+@friendly
+def retarget(inputs: list[Path] = typer.Argument(..., exists=True, help="Motion files or folders of the source robot."),
+             from_: str = typer.Option(..., "--from", help="Registered robot the inputs are for."),
+             to: str = typer.Option(..., "--to", help="Registered robot to retarget to."),
+             out: Path = typer.Option(..., help="Output folder: clips/, manifest.yaml, retarget_report.{json,md}."),
+             fps: float = typer.Option(None, help="Frame rate of inputs that state none (LAFAN1 CSVs: 30)."),
+             workers: int = typer.Option(None, min=1, help="Clips retargeted in parallel (default: one per core)."),
+             name: str = typer.Option("retargeted", help="Dataset name in the manifest."),
+             control_hz: float = typer.Option(50.0, help="Control rate written into the manifest."),
+             max_self_penetration: float = typer.Option(0.02, help="Deepest self-contact (m) a clip may have."),
+             max_median_foot_z: float = typer.Option(0.03, help="Median lowest foot point (m) above which a clip "
+                                                                "floats.")) -> None:
+    """Retarget motions between robots by keypoint inverse kinematics (mink) and write clips, a manifest for
+    `ufo train --data` and a per-clip report (keypoint errors, joint limits, foot height, self-penetration)."""
+    from ufo_core.motion.plausibility import Thresholds
+    from ufo_core.motion.retarget_batch import check_robots, default_workers, read_sources, retarget_batch
+
+    check_robots(from_, to)
+    paths = _expand(inputs)
+    if not paths:
+        raise typer.BadParameter("no motion files (.csv, .npz, .pkl) in the given inputs")
+    sources = read_sources(paths, load_robot(from_), fps=fps)
+    thresholds = Thresholds(max_self_penetration_m=max_self_penetration, max_median_foot_z_m=max_median_foot_z)
+    frames = sum(s.clip.num_frames for s in sources)
+    jobs = workers or default_workers(len(sources))
+    console.print(f"retargeting {len(sources)} clips ({frames:,} frames) {from_} → {to} with {jobs} worker(s)")
+    with _progress() as progress:
+        task = progress.add_task("retargeting", total=frames)
+
+        def done(result) -> None:
+            progress.advance(task, result.frames)
+            mark = "[green]ok[/]" if result.passed else "[yellow]fails checks[/]"
+            progress.console.print(f"  {result.clip}: keypoint error mean {result.error_mean_m:.3f} m, max "
+                                   f"{result.error_max_m:.3f} m, {mark}")
+
+        batch = retarget_batch(sources, from_, to, out, workers=jobs, control_hz=control_hz, dataset=name,
+                               thresholds=thresholds, on_clip=done)
+    failed = [c for c in batch.clips if not c.passed]
+    for c in failed:
+        console.print(f"[yellow]{c.clip} left out of the manifest:[/] {'; '.join(c.plausibility['failures'])}")
+    if len(failed) < len(batch.clips):
+        console.print(f"{len(batch.clips) - len(failed)} clips in {batch.manifest}; report {batch.report_md} "
+                      f"({batch.wall_s:.0f} s)")
+    else:
+        console.print(f"[red]no clip passed the checks; no manifest written[/]; report {batch.report_md}")
+        raise typer.Exit(1)
+
+
+@app.command("check")
+@friendly
+def check(files: list[Path] = typer.Argument(..., exists=True, help="Motion files or folders."),
+          robot: str = typer.Option("g1", help="Registered robot the motions are for."),
+          fps: float = typer.Option(None, help="Frame rate of files that do not state one."),
+          max_limit_violation: float = typer.Option(1e-3, help="Largest joint excursion past a limit (rad)."),
+          min_foot_z: float = typer.Option(-0.005, help="Deepest a foot may sink into the ground (m, ≤ 0)."),
+          max_median_foot_z: float = typer.Option(0.03, help="Median lowest foot point above which a clip floats."),
+          max_self_penetration: float = typer.Option(0.02, help="Deepest self-contact (m).")) -> None:
+    """Check that motions are physically plausible on a robot: joint limits, feet on the ground (forward
+    kinematics), no self-penetration. Exits 1 when a clip fails."""
+    from ufo_core.motion.plausibility import Thresholds, measure
+    from ufo_core.motion.validate import conform
+    from ufo_core.registry import get_registry
+
+    model = load_robot(robot)
+    registry = get_registry()
+    thresholds = Thresholds(max_limit_violation_rad=max_limit_violation, min_foot_z_m=min_foot_z,
+                            max_median_foot_z_m=max_median_foot_z, max_self_penetration_m=max_self_penetration)
+    table = Table("clip", "frames", "limit viol. max (rad)", "foot z min (m)", "foot z median (m)",
+                  "self-pen. max (m)", "result")
+    failed = 0
+    for path in _expand(files):
+        for raw in registry.motion_source_for(path).read(path, model.spec, fps=fps):
+            result = measure(conform(raw, model)[0], model, thresholds)
+            failed += not result.ok
+            table.add_row(raw.name, str(result.frames), f"{result.limit_violation_max_rad:.4f}",
+                          f"{result.foot_z_min_m:.4f}", f"{result.foot_z_median_m:.4f}",
+                          f"{result.self_penetration_max_m:.4f}",
+                          "[green]ok[/]" if result.ok else "[red]" + "; ".join(result.failures) + "[/]")
+    console.print(table)
+    if failed:
+        raise typer.Exit(1)
 
 
 def _pair(text: str) -> tuple[str, str]:
