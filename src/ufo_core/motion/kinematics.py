@@ -114,3 +114,17 @@ def _extended(robot: RobotModel, pos: np.ndarray, quat: np.ndarray) -> tuple[np.
     parent_quat = quat[:, parents]
     return pos[:, parents] + rotations.rotate(parent_quat, np.broadcast_to(offsets, (*parent_quat.shape[:-1], 3))), \
         parent_quat.copy()
+
+
+def limb_root(m: mujoco.MjModel, end: int, other_end: int) -> int:
+    """First body of `end`'s own chain: the child, towards `end`, of the last body it shares with
+    `other_end` (the hip for a foot, the shoulder for a hand)."""
+    shared = {other_end}
+    body = other_end
+    while body:
+        body = int(m.body_parentid[body])
+        shared.add(body)
+    body = end
+    while int(m.body_parentid[body]) not in shared:
+        body = int(m.body_parentid[body])
+    return body

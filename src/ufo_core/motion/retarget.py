@@ -39,7 +39,7 @@ import numpy as np
 from ufo_core import rotations
 from ufo_core.errors import ConfigError
 from ufo_core.motion.clip import MotionClip
-from ufo_core.motion.kinematics import clip_qpos, forward_kinematics
+from ufo_core.motion.kinematics import clip_qpos, forward_kinematics, limb_root
 from ufo_core.robot.model import RobotModel
 
 #: Keypoints tracked by the IK, in report order.
@@ -141,7 +141,7 @@ def skeleton(robot: RobotModel) -> Skeleton:
     hinges = {}
     for knee, root, end in _LIMBS:
         other = end.replace("left", "right") if end.startswith("left") else end.replace("right", "left")
-        limb = _limb_root(m, points[end].body, points[other].body)
+        limb = limb_root(m, points[end].body, points[other].body)
         hinges[knee] = _bending_joint(robot, d, Keypoint(limb, np.zeros(3)), points[end], role=knee)
         points[knee] = Keypoint(int(m.jnt_bodyid[hinges[knee]]), m.jnt_pos[hinges[knee]].copy())
         points[root] = _pivot(robot, d, limb, points[knee])
@@ -189,20 +189,6 @@ def _key_point(robot: RobotModel, name: str) -> Keypoint:
 
 def _body_id(robot: RobotModel, name: str) -> int:
     return mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_BODY, name)
-
-
-def _limb_root(m: mujoco.MjModel, end: int, other_end: int) -> int:
-    """First body of `end`'s own chain: the child, towards `end`, of the last body it shares with
-    `other_end` (the hip for a foot, the shoulder for a hand)."""
-    shared = {other_end}
-    body = other_end
-    while body:
-        body = int(m.body_parentid[body])
-        shared.add(body)
-    body = end
-    while int(m.body_parentid[body]) not in shared:
-        body = int(m.body_parentid[body])
-    return body
 
 
 def _bending_joint(robot: RobotModel, d: mujoco.MjData, root: Keypoint, end: Keypoint, *, role: str) -> int:
@@ -427,9 +413,9 @@ def _collision_pairs(target: Skeleton) -> list[tuple[list[int], list[int]]]:
         return [g for g in colliders if _descends(m, int(m.geom_bodyid[g]), limb)]
 
     p = target.points
-    arms = {side: below(_limb_root(m, p[f"{side}_hand"].body, p[f"{other}_hand"].body))
+    arms = {side: below(limb_root(m, p[f"{side}_hand"].body, p[f"{other}_hand"].body))
             for side, other in (("left", "right"), ("right", "left"))}
-    legs = {side: below(_limb_root(m, p[f"{side}_foot"].body, p[f"{other}_foot"].body))
+    legs = {side: below(limb_root(m, p[f"{side}_foot"].body, p[f"{other}_foot"].body))
             for side, other in (("left", "right"), ("right", "left"))}
     # a head with a body of its own moves with the neck joints; one fixed to the torso (G1, H1) is the torso
     carried = _descends(m, p["left_shoulder"].body, p["head"].body)

@@ -21,7 +21,7 @@ import numpy as np
 
 from ufo_core import rotations
 from ufo_core.motion.clip import MotionClip
-from ufo_core.motion.kinematics import forward_kinematics
+from ufo_core.motion.kinematics import forward_kinematics, limb_root
 from ufo_core.robot.model import RobotModel
 
 #: Names of the synthesised clips, in the order `synthesize_default_motions` returns them.
@@ -284,7 +284,7 @@ def _rig(robot: RobotModel) -> _Rig:
     across = pos["left_foot"] - pos["right_foot"]
     across[2] = 0.0
     left = across / np.linalg.norm(across)
-    shoulders = {role: d.xpos[_shoulder(m, points[role].body, points[other].body)].copy()
+    shoulders = {role: d.xpos[limb_root(m, points[role].body, points[other].body)].copy()
                  for role, other in (("left_hand", "right_hand"), ("right_hand", "left_hand"))}
     return _Rig(robot=robot, qpos=reference, points=points, pos=pos, quat=quat, forward=np.cross(left, up),
                 left=left, up=up, shoulders=shoulders)
@@ -295,19 +295,6 @@ def _resolve(robot: RobotModel, name: str) -> _Point:
     body = ext.parent if ext else name
     return _Point(body=mujoco.mj_name2id(robot.model, mujoco.mjtObj.mjOBJ_BODY, body),
                   offset=np.array(ext.offset if ext else (0.0, 0.0, 0.0)))
-
-
-def _shoulder(m: mujoco.MjModel, hand: int, other_hand: int) -> int:
-    """The first body of the hand's own chain: the child, towards the hand, of the body both hands share."""
-    shared = {other_hand}
-    body = other_hand
-    while body:
-        body = int(m.body_parentid[body])
-        shared.add(body)
-    body = hand
-    while int(m.body_parentid[body]) not in shared:
-        body = int(m.body_parentid[body])
-    return body
 
 
 def _world(d: mujoco.MjData, point: _Point) -> np.ndarray:
