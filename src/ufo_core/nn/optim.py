@@ -2,8 +2,9 @@
 
 Every gradient step of every agent goes through `Optimizers.step`, so data-parallel training averages the
 gradients here: `ufo_core.train.distributed` installs a process-wide reducer (a process is one rank, as
-torch.distributed's default group is process-wide), called after backward and before clipping with the
-gradients of the groups being stepped. Without one (a single process) nothing changes.
+torch.distributed's default group is process-wide), entered around the backward pass with the parameters of
+the groups being stepped, so that it can reduce gradients while backward still runs; when it is left, before
+clipping, the gradients are the mean over ranks. Without one (a single process) nothing changes.
 
 Backward computes the gradients of the stepped groups' parameters only: an actor loss flows through the critics
 to reach the actor, but the critics' weight gradients (a third of their backward FLOPs) are never needed.
@@ -13,17 +14,28 @@ update can be recorded in a CUDA graph (`ufo_core.train.cuda_graph`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
+from contextlib import AbstractContextManager, nullcontext
+from typing import Protocol
 
 import torch
 from torch import Tensor, nn
 
-GradientReducer = Callable[[Sequence[Tensor]], None]
+
+class GradientReducer(Protocol):
+    def __call__(self, params: Sequence[nn.Parameter]) -> AbstractContextManager[None]:
+        """A context entered just before `loss.backward(inputs=params)` and left after it, so that it can
+        reduce gradients while backward runs. When backward returns, on leaving, every parameter of `params`
+        holds the mean gradient over ranks (None where no rank computed one); when backward raises, it only
+        cleans up. `params` is the same list, in the same order, on every rank."""
+        ...
+
+
 _reducer: GradientReducer | None = None
 
 
 def set_gradient_reducer(reducer: GradientReducer | None) -> None:
-    """Install (or remove, None) the function that averages gradients in place across ranks."""
+    """Install (or remove, None) the reducer that averages gradients across ranks."""
     global _reducer
     _reducer = reducer
 
@@ -39,11 +51,8 @@ class Optimizers:
         params = [p for opt in opts for group in opt.param_groups for p in group["params"]]
         for opt in opts:
             opt.zero_grad(set_to_none=True)
-        loss.backward(inputs=params)
-        if _reducer is not None:
-            grads = {id(p): p.grad for opt in opts for group in opt.param_groups for p in group["params"]
-                     if p.grad is not None}
-            _reducer(list(grads.values()))
+        with nullcontext() if _reducer is None else _reducer(params):
+            loss.backward(inputs=params)
         for opt in opts:
             if self.clip_grad_norm > 0:
                 params = [p for group in opt.param_groups for p in group["params"]]

@@ -9,7 +9,8 @@ it returns the single-process context, whose collectives do nothing, so one proc
 What crosses ranks, and when (docs/distributed.md):
 - start and resume: rank 0's agent tensors (module parameters and buffers, optimizer states) are broadcast;
 - every optimizer step: the gradients of the groups being stepped, averaged in buckets (`Optimizers.step`
-  calls the reducer installed here), so the parameters stay bitwise identical;
+  enters the `GradientAverager` installed here around its backward pass, which reduces each bucket as soon
+  as backward has produced all its gradients), so the parameters stay bitwise identical;
 - every `agent.update`: the change of the modules' floating buffers (observation normalizer, reward scales)
   is averaged: their running averages are linear, so that is the running average of the ranks' mean batch
   statistics, and buffers nothing changed stay exact;
@@ -17,15 +18,23 @@ What crosses ranks, and when (docs/distributed.md):
   wall-clock decision to stop; every evaluation: rank 0's clip priorities;
 - every checkpoint: a bitwise fingerprint of the replicated tensors (ranks that diverged stop the run), then each
   rank > 0 writes its own part (`checkpoints/ranks/step_N/rank<k>/`) before rank 0 commits the checkpoint.
+
+Every collective is bounded by `train.dist_timeout_s`; one that fails (a rank hung, stopped or gone) raises a
+`DistributedError` naming the collective, the rank reporting it and the ranks that did not report it.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import timedelta
+from functools import partial
+from itertools import accumulate
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +53,16 @@ RANK_SEED_STRIDE = 1000
 #: elements per collective: large enough that a paper-size update is a handful of all-reduces, small enough
 #: that the flattened copy stays a fraction of the gradients' memory
 BUCKET_ELEMENTS = 2**26
+#: elements per gradient bucket (32 MiB of float32, DDP's order of size): large enough that a collective runs
+#: near the link's bandwidth, small enough that the buckets of the last layers are reduced while backward is
+#: still computing the first layers' gradients
+GRADIENT_BUCKET_ELEMENTS = 2**23
 #: where ranks > 0 keep their part of each checkpoint, under checkpoints/
 RANKS_DIR = "ranks"
+#: after a collective failed, how long a rank waits for the others to report the same failure: the ranks that
+#: have not by then are named as the hung (or dead) ones
+REPORT_GRACE_S = 3.0
+_SOURCE_LOCATION = re.compile(r"\[[^\[\]]*\.(?:c|cc|cpp|cu|h|hpp):\d+\]\s*")
 
 
 class DistributedError(UfoError):
@@ -61,6 +78,8 @@ class Distributed:
     local_rank: int = 0
     #: the rank's training device; None without a group (then `train.device` decides, as for one process)
     device: torch.device | None = None
+    #: `train.dist_timeout_s`, the bound on every collective (named in the error when one fails)
+    timeout_s: float = 1800.0
 
     @classmethod
     def from_env(cls, device: str = "auto", *, timeout_s: float = 1800.0) -> Distributed:
@@ -91,8 +110,8 @@ class Distributed:
             torch_device = torch.device("cpu")
         dist.init_process_group("nccl" if cuda else "gloo", timeout=timedelta(seconds=timeout_s),
                                 device_id=torch_device if cuda else None)
-        ctx = cls(rank=rank, world_size=world, local_rank=local, device=torch_device)
-        optim.set_gradient_reducer(ctx.average_gradients)
+        ctx = cls(rank=rank, world_size=world, local_rank=local, device=torch_device, timeout_s=timeout_s)
+        optim.set_gradient_reducer(GradientAverager(ctx))
         return ctx
 
     @property
@@ -115,7 +134,8 @@ class Distributed:
     # ------------------------------------------------------------------ collectives (no-ops without a group)
     def barrier(self) -> None:
         if self.group:
-            dist.barrier()
+            with self.guard("barrier"):
+                dist.barrier()
 
     def all_true(self, flag: bool) -> bool:
         return self._reduce_flag(flag, dist.ReduceOp.MIN)
@@ -127,7 +147,8 @@ class Distributed:
         if not self.group:
             return flag
         t = torch.tensor([int(flag)], device=self.device)
-        dist.all_reduce(t, op=op)
+        with self.guard("flag all_reduce"):
+            dist.all_reduce(t, op=op)
         return bool(t.item())
 
     def broadcast_object(self, obj: Any) -> Any:
@@ -135,7 +156,8 @@ class Distributed:
         if not self.group:
             return obj
         box = [obj]
-        dist.broadcast_object_list(box, src=0)
+        with self.guard(f"broadcast of rank 0's {type(obj).__name__}"):
+            dist.broadcast_object_list(box, src=0)
         return box[0]
 
     def broadcast_(self, tensors: Sequence[Tensor]) -> None:
@@ -144,7 +166,8 @@ class Distributed:
             return
         for bucket in _buckets(tensors):
             flat = _flatten(bucket, self.device)
-            dist.broadcast(flat, src=0)
+            with self.guard("broadcast of rank 0's agent tensors"):
+                dist.broadcast(flat, src=0)
             _unflatten(flat, bucket)
 
     def mean_(self, tensors: Sequence[Tensor]) -> None:
@@ -153,12 +176,9 @@ class Distributed:
             return
         for bucket in _buckets(tensors):
             flat = _flatten(bucket, self.device)
-            dist.all_reduce(flat)
+            with self.guard("all_reduce of averaged values (normalizer changes, metrics)"):
+                dist.all_reduce(flat)
             _unflatten(flat.div_(self.world_size), bucket)
-
-    def average_gradients(self, grads: Sequence[Tensor]) -> None:
-        """The `Optimizers.step` hook: the mean gradient over ranks, after backward and before clipping."""
-        self.mean_(grads)
 
     def gather(self, tensor: Tensor) -> list[Tensor]:
         """Every rank's `tensor` (same shape on all), in rank order."""
@@ -166,8 +186,150 @@ class Distributed:
             return [tensor]
         tensor = tensor.to(self.device)
         out = [torch.empty_like(tensor) for _ in range(self.world_size)]
-        dist.all_gather(out, tensor)
+        with self.guard("all_gather of fingerprints"):
+            dist.all_gather(out, tensor)
         return out
+
+    @contextmanager
+    def guard(self, what: str, *, since: float | None = None) -> Iterator[None]:
+        """Turn the backend's error of a failed collective (gloo's "Timed out waiting 1800000ms for recv", a
+        closed connection) into a DistributedError naming `what`, this rank, the timeout and the ranks that
+        did not report the failure. `since`: when the collective was launched (time.monotonic), for one
+        waited on later. NCCL's watchdog ends the process itself when a collective times out, with its own
+        message naming the operation and its sequence number."""
+        start = time.monotonic() if since is None else since
+        try:
+            yield
+        except RuntimeError as exc:  # DistBackendError and gloo's errors are RuntimeErrors
+            waited = time.monotonic() - start
+            silent = self._silent_ranks()
+            who = ("" if silent is None else "; every rank saw it fail" if not silent else
+                   f"; rank(s) {', '.join(map(str, silent))} did not report it within {REPORT_GRACE_S:g} s: hung "
+                   "(stopped, deadlocked, stuck in I/O), dead, or far behind")
+            # without the backend's "[path/file.cc:78] " source location, which the CLI's rich markup would
+            # take for a closing tag
+            cause = _SOURCE_LOCATION.sub("", str(exc)).strip()
+            raise DistributedError(f"rank {self.rank} of {self.world_size}: the {what} did not complete (failed "
+                                   f"after {waited:.1f} s, train.dist_timeout_s={self.timeout_s:g}){who}. "
+                                   f"Backend: {cause}") from exc
+
+    def _silent_ranks(self) -> list[int] | None:
+        """The ranks that have not reported a failed collective in the group's store within REPORT_GRACE_S,
+        after reporting this rank's: a hung or dead rank never reports, the others fail at about the same time
+        (they wait on the same collectives). None when the store cannot tell (e.g. it is gone too)."""
+        keys = [f"ufo/failed/{r}" for r in range(self.world_size)]
+        try:
+            store = dist.distributed_c10d._get_default_store()
+            store.set(keys[self.rank], "1")
+            deadline = time.monotonic() + min(REPORT_GRACE_S, self.timeout_s)
+            while True:
+                silent = [r for r, key in enumerate(keys) if not store.check([key])]
+                if not silent or time.monotonic() > deadline:
+                    return silent
+                time.sleep(0.1)
+        except (RuntimeError, ValueError):  # no default group or store, or the store's host is gone
+            return None
+
+
+class GradientAverager:
+    """The reducer that `Optimizers.step` enters around `loss.backward(inputs=params)`: on leaving, every
+    parameter holds the mean gradient over ranks. Overlap, as torch DDP does it: the stepped parameters are
+    split into buckets of at most `bucket_elements` per dtype, in reverse order (backward produces the last
+    layers' gradients first), and each bucket's all_reduce is launched asynchronously as soon as backward has
+    accumulated all its gradients, while backward goes on with earlier layers.
+
+    Every rank issues the same collectives in the same order, whatever gradients its backward produced: the
+    buckets follow from the parameters being stepped only, and they are launched strictly in bucket order (a
+    bucket ready early waits for the ones before it). A bucket with a parameter that this backward did not
+    reach is launched when backward returns, its missing gradients as zeros. Each bucket also carries one
+    slot per parameter that says which ranks had its gradient: a parameter that got one on any rank gets the
+    mean on every rank (missing ones count as zero, as in DDP), one that got none keeps `grad = None` (Adam
+    skips it, as in one process). The averaged gradients are views into the buckets (no copy back).
+
+    The hooks live for one `step` call, so they never fire for another step's parameters nor for a backward
+    outside `Optimizers.step`. `overlap=False` launches every bucket after backward returns: the same
+    buckets and the same collectives, so the same bits (tested); it is the reference for measuring overlap."""
+
+    def __init__(self, ctx: Distributed, *, bucket_elements: int = GRADIENT_BUCKET_ELEMENTS, overlap: bool = True):
+        self.ctx, self.bucket_elements, self.overlap = ctx, bucket_elements, overlap
+        #: buckets reduced so far, and how many of them were launched before their backward returned
+        self.buckets_reduced = 0
+        self.buckets_overlapped = 0
+
+    @contextmanager
+    def __call__(self, params: Sequence[nn.Parameter]) -> Iterator[None]:
+        reduction = _GradientReduction(self.ctx, _unique(params)[::-1], self.bucket_elements)
+        hooks = [p.register_post_accumulate_grad_hook(partial(reduction.ready, b, i))
+                 for b, bucket in enumerate(reduction.buckets) for i, p in enumerate(bucket)] if self.overlap else []
+        try:
+            yield
+        finally:
+            for hook in hooks:
+                hook.remove()
+        self.buckets_overlapped += reduction.launched
+        self.buckets_reduced += len(reduction.buckets)
+        reduction.finish()
+
+
+class _GradientReduction:
+    """The bucketed all_reduce of one backward pass (see GradientAverager)."""
+
+    def __init__(self, ctx: Distributed, params: list[nn.Parameter], bucket_elements: int):
+        self.ctx = ctx
+        self.buckets = _buckets(params, bucket_elements)
+        self.offsets = [list(accumulate((p.numel() for p in bucket), initial=0)) for bucket in self.buckets]
+        # each bucket: its gradients, then one presence slot per parameter
+        self.flats = [torch.empty(o[-1] + len(b), dtype=b[0].dtype, device=ctx.device)
+                      for o, b in zip(self.offsets, self.buckets, strict=True)]
+        self.packed = [[False] * len(b) for b in self.buckets]
+        self.waiting = [len(b) for b in self.buckets]  # gradients each bucket still waits for
+        self.launched = 0  # buckets [0, launched) have their all_reduce in flight
+        self.works: list[tuple[dist.Work, float]] = []
+
+    def ready(self, b: int, i: int, param: nn.Parameter) -> None:
+        """Post-accumulate-grad hook: `param` (bucket b, slot i) has its gradient of this backward."""
+        if self.packed[b][i]:
+            raise DistributedError(f"a parameter of shape {tuple(param.shape)} received its gradient twice in one "
+                                   "backward pass (reentrant backward?); data-parallel training reduces each "
+                                   "gradient once, when it is accumulated")
+        self._pack(b, i)
+        self.waiting[b] -= 1
+        while self.launched < len(self.buckets) and self.waiting[self.launched] == 0:
+            self._launch()
+
+    def _pack(self, b: int, i: int) -> None:
+        param, flat, (start, end) = self.buckets[b][i], self.flats[b], self.offsets[b][i:i + 2]
+        if param.grad is None:
+            flat[start:end].zero_()
+            flat[self.offsets[b][-1] + i].fill_(0)
+        else:
+            flat[start:end].copy_(param.grad.reshape(-1))
+        self.packed[b][i] = True
+
+    def _launch(self) -> None:
+        b, flat = self.launched, self.flats[self.launched]
+        flat[self.offsets[b][-1]:].fill_(1)  # every gradient present; _pack zeroes the slot of a missing one
+        for i, done in enumerate(self.packed[b]):
+            if not done:
+                self._pack(b, i)
+        self.works.append((dist.all_reduce(flat, async_op=True), time.monotonic()))
+        self.launched += 1
+
+    def finish(self) -> None:
+        """After backward: launch the buckets still waiting (in order), then give each parameter its mean."""
+        while self.launched < len(self.buckets):
+            self._launch()
+        n = len(self.buckets)
+        for b, (work, since) in enumerate(self.works):
+            with self.ctx.guard(f"gradient all_reduce (bucket {b + 1} of {n}, {self.flats[b].numel():,} elements)",
+                                since=since):
+                work.wait()
+            flat = self.flats[b].div_(self.ctx.world_size)
+            grads, present = flat[:self.offsets[b][-1]], flat[self.offsets[b][-1]:]
+            for i, p in enumerate(self.buckets[b]):
+                # A rank without this gradient asks whether any rank had one (a host read, only in that case).
+                if p.grad is not None or bool(present[i] > 0):
+                    p.grad = grads[self.offsets[b][i]:self.offsets[b][i + 1]].view_as(p)
 
 
 def launch_local(nproc: int, args: list[str], *, run_dir: Path) -> int:
@@ -200,13 +362,18 @@ def _pin_warp(device: torch.device) -> None:
     wp.set_device(f"cuda:{device.index}")
 
 
-def _buckets(tensors: Iterable[Tensor]) -> list[list[Tensor]]:
+def _buckets(tensors: Iterable[Tensor], limit: int = BUCKET_ELEMENTS) -> list[list[Tensor]]:
+    """`tensors` in their order, split by dtype into buckets of at most `limit` elements (a larger tensor
+    gets a bucket of its own): the same on every rank for the same tensor shapes."""
     by_dtype: dict[torch.dtype, list[list[Tensor]]] = {}
+    filled: dict[torch.dtype, int] = {}
     for t in tensors:
         groups = by_dtype.setdefault(t.dtype, [[]])
-        if groups[-1] and sum(x.numel() for x in groups[-1]) + t.numel() > BUCKET_ELEMENTS:
+        if groups[-1] and filled[t.dtype] + t.numel() > limit:
             groups.append([])
+            filled[t.dtype] = 0
         groups[-1].append(t)
+        filled[t.dtype] = filled.get(t.dtype, 0) + t.numel()
     return [b for groups in by_dtype.values() for b in groups if b]
 
 
@@ -374,5 +541,6 @@ def priorities_from_rank0(ctx: Distributed, priorities: np.ndarray) -> np.ndarra
     if not ctx.group:
         return priorities
     t = torch.as_tensor(priorities, dtype=torch.float64, device=ctx.device)
-    dist.broadcast(t, src=0)
+    with ctx.guard("broadcast of rank 0's clip priorities"):
+        dist.broadcast(t, src=0)
     return t.cpu().numpy()
