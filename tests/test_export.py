@@ -29,6 +29,7 @@ from ufo_core.eval.trained import TrainedRun
 from ufo_core.export.run import export_run
 from ufo_core.export.writer import ExportError, export_agent, random_inputs
 from ufo_core.nn import project_z
+from ufo_core.nn.precision import MixedPrecisionNetwork, set_compute_dtype
 from ufo_core.registry import get_registry
 from ufo_core.robot import simplify
 from ufo_core.train import trainer as trainer_module
@@ -144,6 +145,23 @@ def test_onnx_matches_the_agent_on_random_inputs(exported):
                                        atol=ATOL)
     single = export.act({k: v[0].numpy() for k, v in inputs.items()}, z[0].numpy())
     assert single.shape == (29,)
+
+
+def test_an_agent_training_in_bfloat16_exports_float32_networks(exported):
+    """The exported copies run in float32 whatever the agent's hidden-layer precision: the same outputs as the
+    float32 agent, bit for bit, and no network inside them left in bfloat16."""
+    agent = exported.agent
+    reference = agent.export_modules()
+    set_compute_dtype(agent.nets, torch.bfloat16)
+    try:
+        modules = agent.export_modules()
+    finally:
+        set_compute_dtype(agent.nets, None)
+    generator = torch.Generator().manual_seed(1)
+    for name, module in modules.items():
+        assert all(m.compute_dtype is None for m in module.modules() if isinstance(m, MixedPrecisionNetwork))
+        inputs = random_inputs(module, 5, generator)
+        assert torch.equal(module(*inputs), reference[name](*inputs))
 
 
 def test_exported_policy_drives_the_environment_like_the_agent(exported):
