@@ -11,9 +11,14 @@ MujocoWarpBackend, next to the CPU backend, plus a CPU↔GPU parity check on 100
 
 Every path starts from the same perturbed standing states and gets the same targets, so the robots meet the
 floor alike; the first call (warp's compile, graph capture) is timed separately and kept out of the rate.
+`--colliders fitted capsules` measures each collider style of the training model (EnvConfig.colliders) in
+turn, in the same run, and records the style in every row; the box-box parity states exist only where the
+model has boxes ("fitted").
 Usage (a GPU machine without network; repo installed with `pip install --no-deps -e . -e plugins/ufo_robots`):
   python benchmarks/sim_throughput.py --out sim.json [--clip ../shared/data/motions/lafan1_g1/walk1_subject1.csv]
+  python benchmarks/sim_throughput.py --colliders fitted capsules --out sim.json   # both styles, one run
   python benchmarks/sim_throughput.py --quick --out quick.json     # tiny sizes; also on warp's CPU device
+  python benchmarks/sim_throughput.py --worlds --parity-states 0 --cpu-worlds 64 256   # CPU backend only
 Without the Menagerie package, point UFO_G1_MJCF at the stripped model that `ufo robot simplify g1` writes
 (it compiles to the same training model).
 """
@@ -56,11 +61,15 @@ CLIP_FPS = 30.0
 
 
 # ---------------------------------------------------------------------- states
-def load_g1() -> tuple[RobotModel, SimModel]:
-    """The G1 and its training model. Taken from the plugin module rather than the registry, so that only
-    ufo_core and ufo_robots need to be importable."""
+def load_g1(colliders: str = "fitted") -> tuple[RobotModel, SimModel]:
+    """The G1 and its training model with the given collider style. Taken from the plugin module rather than
+    the registry, so that only ufo_core and ufo_robots need to be importable."""
     robot = RobotModel.load(g1_spec())
-    return robot, build_sim_model(robot)
+    return robot, build_sim_model(robot, colliders=colliders)
+
+
+def has_boxes(model: mujoco.MjModel) -> bool:
+    return bool(np.any(model.geom_type == mujoco.mjtGeom.mjGEOM_BOX))
 
 
 def rest_on_floor(model: mujoco.MjModel, qpos: np.ndarray, depth: float) -> np.ndarray:
@@ -144,8 +153,11 @@ def states(kind: str, robot: RobotModel, sim: SimModel, count: int, *, clip: Pat
 
 def parity_states(robot: RobotModel, sim: SimModel, count: int, *, clip: Path | None = None,
                   seed: int = 0) -> tuple[list[str], torch.Tensor, torch.Tensor]:
-    """`count` labelled states cycling through standing, contact, lying and, with a clip, both motion kinds."""
-    kinds = ["standing", "contact", "lying"] + (["motion", "motion_box_box"] if clip else [])
+    """`count` labelled states cycling through standing, contact, lying and, with a clip, both motion kinds
+    (motion_box_box only where the model has boxes)."""
+    kinds = ["standing", "contact", "lying"]
+    if clip:
+        kinds += ["motion", "motion_box_box"] if has_boxes(sim.model) else ["motion"]
     labels = [kinds[i % len(kinds)] for i in range(count)]
     qpos, qvel = torch.zeros(count, sim.model.nq), torch.zeros(count, sim.model.nv)
     for kind in kinds:
@@ -232,6 +244,12 @@ def _rate(name: str, worlds: int, steps: int, first_s: float, seconds: float) ->
             "physics_steps_per_s": worlds * steps * SUBSTEPS / seconds}
 
 
+def geom_counts(model: mujoco.MjModel) -> dict[str, int]:
+    """Geoms of the model by type, e.g. {"capsule": 21, "plane": 1, "sphere": 15}."""
+    names = [mujoco.mjtGeom(int(t)).name.removeprefix("mjGEOM_").lower() for t in model.geom_type]
+    return {n: names.count(n) for n in sorted(set(names))}
+
+
 def raw_warp(robot: RobotModel, sim: SimModel, worlds: int, steps: int, device: str) -> dict:
     """(a): mjw.step ×4 in one CUDA graph (direct calls on warp's CPU device, which has no graphs)."""
     mjm = sim.model
@@ -305,12 +323,15 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     parser.add_argument("--clip", type=Path, default=None, help="a LAFAN1 G1 CSV for mid-motion parity states")
     parser.add_argument("--device", default=None, help="warp device (default: cuda:0 if available, else cpu)")
-    parser.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096, 8192])
-    parser.add_argument("--cpu-worlds", type=int, nargs="+", default=[64, 256])
+    parser.add_argument("--worlds", type=int, nargs="*", default=[1024, 4096, 8192],
+                        help="MuJoCo-Warp sizes (none: skip MuJoCo-Warp)")
+    parser.add_argument("--cpu-worlds", type=int, nargs="*", default=[64, 256])
+    parser.add_argument("--colliders", nargs="+", choices=["fitted", "capsules"], default=["fitted"],
+                        help="collider styles of the training model, each measured in turn (EnvConfig.colliders)")
     parser.add_argument("--cpu-threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=200, help="timed control steps per GPU measurement")
     parser.add_argument("--cpu-steps", type=int, default=50, help="timed control steps per CPU measurement")
-    parser.add_argument("--parity-states", type=int, default=100)
+    parser.add_argument("--parity-states", type=int, default=100, help="0: no parity check")
     parser.add_argument("--quick", action="store_true", help="tiny sizes, to check that the script runs")
     args = parser.parse_args()
     rollout = ROLLOUT_STEPS
@@ -319,35 +340,45 @@ def main() -> None:
         rollout = 5
     device = args.device or ("cuda:0" if cuda_available() else "cpu")
     card = torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu (warp CPU device)"
-    robot, sim = load_g1()
 
-    rows = [raw_warp(robot, sim, w, args.steps, device) for w in args.worlds]
-    rows += [through_backend("MujocoWarpBackend", lambda w=w: MujocoWarpBackend(sim, w, device=device),
-                             robot, sim, w, args.steps, device) for w in args.worlds]
-    rows += [through_backend(f"MujocoCpuBackend ({args.cpu_threads} threads)",
-                             lambda w=w: MujocoCpuBackend(sim, w, threads=args.cpu_threads),
-                             robot, sim, w, args.cpu_steps, "cpu") for w in args.cpu_worlds]
-    check = parity(robot, sim, args.parity_states, device, args.clip, rollout)
+    rows, checks, models = [], {}, {}
+    for style in args.colliders:
+        robot, sim = load_g1(style)
+        models[style] = geom_counts(sim.model)
+        style_rows = [raw_warp(robot, sim, w, args.steps, device) for w in args.worlds]
+        style_rows += [through_backend("MujocoWarpBackend", lambda w=w, s=sim: MujocoWarpBackend(s, w, device=device),
+                                       robot, sim, w, args.steps, device) for w in args.worlds]
+        style_rows += [through_backend(f"MujocoCpuBackend ({args.cpu_threads} threads)",
+                                       lambda w=w, s=sim: MujocoCpuBackend(s, w, threads=args.cpu_threads),
+                                       robot, sim, w, args.cpu_steps, "cpu") for w in args.cpu_worlds]
+        rows += [{"colliders": style, **r} for r in style_rows]
+        if args.parity_states:
+            checks[style] = parity(robot, sim, args.parity_states, device, args.clip, rollout)
 
-    print(f"device: {card}; {simulator_line()}; {SUBSTEPS} substeps, nconmax {NCONMAX}, njmax {NJMAX}\n")
-    print("| path | worlds | physics steps/s | first call s (compile, capture) |")
-    print("|---|---:|---:|---:|")
+    print(f"device: {card}; {simulator_line()}; {SUBSTEPS} substeps, nconmax {NCONMAX}, njmax {NJMAX}")
+    for style, counts in models.items():
+        print(f"colliders {style}: geoms {', '.join(f'{n} {c}' for n, c in counts.items())}")
+    print("\n| colliders | path | worlds | physics steps/s | first call s (compile, capture) |")
+    print("|---|---|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['path']} | {r['worlds']} | {r['physics_steps_per_s']:,.0f} | {r['first_call_s']:.1f} |")
-    verdict = "PASS" if check["passed"] else "FAIL"
-    print(f"\nparity on {check['states']} states: {verdict} (one step, all but motion_box_box: joints "
-          f"≤ {STEP_JOINT_TOL} rad, root ≤ {STEP_ROOT_TOL} m; {check['rollout_steps']}-step rollout of the "
-          f"standing states: joint MAE ≤ {ROLLOUT_JOINT_MAE} rad, root height ≤ {ROLLOUT_HEIGHT_TOL} m)")
-    print("| states | worlds | step: joint max, rad | step: root max, m | rollout: joint MAE max, rad "
-          "| rollout: height max, m |")
-    print("|---|---:|---:|---:|---:|---:|")
-    for kind, e in check["by_kind"].items():
-        print(f"| {kind} | {e['worlds']} | {e['step_joint_max']:.1e} | {e['step_root_max']:.1e} "
-              f"| {e['rollout_joint_mae_max']:.1e} | {e['rollout_height_max']:.1e} |")
+        print(f"| {r['colliders']} | {r['path']} | {r['worlds']} | {r['physics_steps_per_s']:,.0f} "
+              f"| {r['first_call_s']:.1f} |")
+    for style, check in checks.items():
+        verdict = "PASS" if check["passed"] else "FAIL"
+        print(f"\nparity ({style}) on {check['states']} states: {verdict} (one step, all but motion_box_box: "
+              f"joints ≤ {STEP_JOINT_TOL} rad, root ≤ {STEP_ROOT_TOL} m; {check['rollout_steps']}-step rollout "
+              f"of the standing states: joint MAE ≤ {ROLLOUT_JOINT_MAE} rad, root height ≤ {ROLLOUT_HEIGHT_TOL} m)")
+        print("| states | worlds | step: joint max, rad | step: root max, m | rollout: joint MAE max, rad "
+              "| rollout: height max, m |")
+        print("|---|---:|---:|---:|---:|---:|")
+        for kind, e in check["by_kind"].items():
+            print(f"| {kind} | {e['worlds']} | {e['step_joint_max']:.1e} | {e['step_root_max']:.1e} "
+                  f"| {e['rollout_joint_mae_max']:.1e} | {e['rollout_height_max']:.1e} |")
     if args.out:
         args.out.write_text(json.dumps({"device": card, "warp_device": device, "simulator": simulator_line(),
                                         "substeps": SUBSTEPS, "nconmax": NCONMAX, "njmax": NJMAX,
-                                        "throughput": rows, "parity": check}, indent=2))
+                                        "colliders": args.colliders, "geoms": models, "throughput": rows,
+                                        "parity": checks}, indent=2))
 
 
 if __name__ == "__main__":

@@ -107,6 +107,31 @@ def test_skeleton_finds_knees_elbows_and_joint_centres(robot: RobotModel, monkey
             np.testing.assert_allclose(left, right * [1, -1, 1], atol=1e-3)
 
 
+@needs_lafan
+@needs_k1
+def test_k1_forearm_stays_out_of_the_hip(robot: RobotModel, monkeypatch):
+    """2 s of LAFAN1 walking where K1's right forearm swings into its right hip: without collision avoidance
+    the forearm goes 3.3 cm into the hip (and 2.7 cm with mink's collision limit as it was, whose bound lets
+    geoms close in on each other ~90 times faster than it should at 90 QP iterations per second). With the
+    separating constraint no guarded pair ends a frame deeper than PENETRATION_TOLERANCE (1 mm), so the clip
+    measures ≤ 1 mm of self-penetration, at a keypoint cost of about a centimetre on average."""
+    from ufo_core.motion.retarget import PENETRATION_TOLERANCE
+    from ufo_core.registry import get_registry
+
+    monkeypatch.setenv("UFO_K1_MJCF", str(K1_MJCF))
+    k1_robot = RobotModel.load(get_registry().robot("booster-k1"))
+    g1, k1 = skeleton(robot), skeleton(k1_robot)
+    clip = _lafan_slice(robot, "walk1_subject1", 3160, 60)
+    naive = measure(retarget(clip, g1, k1, avoid_self_collision=False).clip, k1_robot)
+    assert naive.self_penetration_max_m > 0.025 and "right_hand_link" in naive.worst_geom_pair, naive
+    result = retarget(clip, g1, k1)
+    check = measure(result.clip, k1_robot)
+    assert check.ok and check.self_penetration_max_m <= PENETRATION_TOLERANCE, check
+    assert result.penetrating_frames == 0 and result.relaxed_frames == 0
+    errors = np.stack(list(result.keypoint_error.values()))
+    assert errors.mean() < 0.015 and errors.max() < 0.06, (errors.mean(), errors.max())
+
+
 def test_written_clips_read_back_exactly(robot: RobotModel, tmp_path: Path):
     clip = synthesize_motion(robot, "wave", fps=30.0, seconds=1.0)
     path = write_csv(clip, robot.spec, tmp_path / "wave.csv")

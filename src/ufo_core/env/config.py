@@ -59,6 +59,8 @@ class EnvConfig(StrictModel):
     #: control steps between simulator health checks (overflow, non-finite state); each check waits for the GPU
     check_every: int = Field(100, ge=1)
     threads: int | None = None  # CPU backend threads (default: all cores)
+    #: training-model colliders: "fitted" primitives, or "capsules" only (faster in MuJoCo-Warp; docs/environment.md)
+    colliders: Literal["fitted", "capsules"] = "fitted"
 
     @property
     def decimation(self) -> int:

@@ -42,7 +42,7 @@ class HumanoidEnv:
         library's training split by default. Evaluation passes the clips it scores, e.g. a test split."""
         self.cfg = cfg
         self.spec = robot.spec
-        self.sim = sim or build_sim_model(robot, physics_hz=cfg.physics_hz)
+        self.sim = sim or build_sim_model(robot, physics_hz=cfg.physics_hz, colliders=cfg.colliders)
         self.robot = RobotModel(spec=robot.spec, model=self.sim.model, mjcf_path=robot.mjcf_path)
         self.backend = backend or make_backend(self.sim, cfg.num_envs, cfg.backend, threads=cfg.threads)
         self.device = self.backend.device

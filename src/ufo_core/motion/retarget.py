@@ -18,7 +18,10 @@ where the feet, knees, hands, elbows and head are and how the pelvis, torso, fee
 3. mink solves the differential IK (a QP per iteration): weighted frame tasks on the keypoints, a posture cost
    towards the previous frame's answer (smoothness) and a weaker one towards the default pose (settles joints
    no task constrains); joint limits, joint velocity limits (between frames) and collision avoidance between
-   arms, trunk and legs are constraints. Each frame is warm-started from the previous answer.
+   arms, trunk and legs are constraints. Each frame is warm-started from the previous answer. A frame that
+   still ends with two guarded geoms more than `PENETRATION_TOLERANCE` inside each other gets up to
+   `SEPARATION_ITERATIONS` more iterations (`Retargeted.separated_frames`; `penetrating_frames` counts those
+   it could not clear), so the check in `ufo_core.motion.plausibility` sees no self-penetration there.
 4. The root moves vertically, per frame, so that the lowest point of the feet's collision geometry is at
    s·max(0, h − c), h the source's and c = `CONTACT_HEIGHT`: a source foot within c of the ground (recorded
    data sinks and floats by a few centimetres) puts the target's foot exactly on the ground, and jumps keep
@@ -65,6 +68,9 @@ ITERATIONS, FIRST_FRAME_ITERATIONS = 3, 60
 DAMPING = 1e-3
 #: Collision avoidance (m): geoms kept this far apart, and the distance at which the constraint engages.
 CLEARANCE, CLEARANCE_DETECTION = 0.01, 0.05
+#: A frame that ends with two guarded geoms deeper than this inside each other (m; the depth
+#: `ufo_core.motion.plausibility` starts counting) gets up to SEPARATION_ITERATIONS more QP iterations.
+PENETRATION_TOLERANCE, SEPARATION_ITERATIONS = 1e-3, 10
 #: Keypoints placed by direction -> the keypoint their target hangs from.
 _ANCHORS = {"left_knee": "left_hip", "right_knee": "right_hip", "left_elbow": "left_shoulder",
             "right_elbow": "right_shoulder", "left_hand": "left_elbow", "right_hand": "right_elbow", "head": "torso"}
@@ -314,22 +320,27 @@ def _swing(start: np.ndarray, end: np.ndarray, v: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Retargeted:
     """A retargeted clip and what the solver reached: per-keypoint distance from the targets (m, per frame,
-    measured before the vertical grounding shift, which `ground_shift` reports), the leg-length scale, and
-    how many frames needed the collision or speed constraint dropped for the QP to have a solution."""
+    measured before the vertical grounding shift, which `ground_shift` reports), the leg-length scale, how
+    many frames needed the speed (or, rarer, the collision) constraint dropped for the QP to have a solution,
+    how many needed the extra separating iterations, and how many still ended with two guarded geoms more
+    than PENETRATION_TOLERANCE inside each other."""
 
     clip: MotionClip
     keypoint_error: dict[str, np.ndarray]
     ground_shift: np.ndarray
     scale: float
     relaxed_frames: int
+    separated_frames: int = 0
+    penetrating_frames: int = 0
 
 
 def retarget(clip: MotionClip, source: Skeleton, target: Skeleton, *, avoid_self_collision: bool = True
              ) -> Retargeted:
     """Retarget `clip` (a validated clip of the source robot) to the target robot, at the clip's own rate.
 
-    `avoid_self_collision` keeps each arm's collision geoms off the trunk, the legs and the other arm, and the
-    two legs off each other: a robot with wider hips than the source's puts its hands into them otherwise."""
+    `avoid_self_collision` keeps each arm's collision geoms off the trunk, the legs and the other arm, the two
+    legs off each other and off the trunk: a robot with wider hips than the source's puts its hands into them
+    otherwise, and a thigh lifted high in a fall or a kick meets the trunk."""
     import mink
 
     robot = target.robot
@@ -345,12 +356,13 @@ def retarget(clip: MotionClip, source: Skeleton, target: Skeleton, *, avoid_self
     default.set_target(robot.default_qpos())
     hard = [mink.ConfigurationLimit(model)]
     speed = mink.VelocityLimit(model, {j.name: j.velocity_limit for j in robot.spec.joints})
-    apart = [_separating_limit(mink, model, _collision_pairs(target))] if avoid_self_collision else []
+    apart = [_separating_limit(mink, model, _collision_pairs(target), robot.default_qpos())] if avoid_self_collision \
+        else []
     q = robot.default_qpos()
     q[:3], q[3:7] = goal.pos["root"][0], goal.quat["root"][0]
     configuration.update(q)
     out = np.empty((clip.num_frames, model.nq))
-    relaxed = 0
+    relaxed = separated = penetrating = 0
     for t in range(clip.num_frames):
         smooth.set_target(configuration.q)
         for role in ("root", "left_foot", "right_foot"):
@@ -365,47 +377,93 @@ def retarget(clip: MotionClip, source: Skeleton, target: Skeleton, *, avoid_self
             for role, aim in _chain_aims(anchors, goal.reach, t).items():
                 tasks[role].set_target(_se3(mink, goal.quat[role][t] if role in goal.quat else None, aim))
             problem = [*tasks.values(), smooth, default]
-            try:
-                velocity = mink.solve_ik(configuration, problem, clip.dt / steps, "daqp", damping=DAMPING,
-                                         limits=limits)
-            except mink.NoSolutionFound:  # collision and speed constraints can contradict: keep the joint limits
-                velocity = mink.solve_ik(configuration, problem, clip.dt / steps, "daqp", damping=DAMPING,
-                                         limits=hard)
-                relaxed_now = True
+            # collision and speed constraints can contradict: drop the speed limit first, then the collisions
+            velocity, dropped = _solve(mink, configuration, problem, clip.dt / steps, (limits, hard + apart, hard))
+            relaxed_now |= dropped
             configuration.integrate_inplace(velocity, clip.dt / steps)
+        if apart:
+            # the linearised constraint can still let a fast limb end a frame inside another: iterate on, with the
+            # last targets and without the speed limit, until no guarded pair is deeper than PENETRATION_TOLERANCE
+            extra, depth = 0, apart[0].deepest(configuration.data)
+            while depth > PENETRATION_TOLERANCE and extra < SEPARATION_ITERATIONS:
+                velocity, dropped = _solve(mink, configuration, problem, clip.dt / steps, (hard + apart, hard))
+                relaxed_now |= dropped
+                configuration.integrate_inplace(velocity, clip.dt / steps)
+                extra, depth = extra + 1, apart[0].deepest(configuration.data)
+            separated += extra > 0
+            penetrating += depth > PENETRATION_TOLERANCE
         relaxed += relaxed_now
         out[t] = configuration.q
     solved = _clip(robot, clip, out)
     grounded = _ground(robot, solved, goal.foot_height)
     return Retargeted(clip=grounded, keypoint_error=_errors(target, solved, goal),
                       ground_shift=grounded.root_pos[:, 2] - solved.root_pos[:, 2],
-                      scale=target.leg_length / source.leg_length, relaxed_frames=relaxed)
+                      scale=target.leg_length / source.leg_length, relaxed_frames=relaxed,
+                      separated_frames=separated, penetrating_frames=penetrating)
 
 
-def _separating_limit(mink, model: mujoco.MjModel, pairs: list[tuple[list[int], list[int]]]):
-    """mink's collision-avoidance limit, which stops geoms from approaching closer than CLEARANCE, made to also
-    push apart geoms that are already closer (or inside each other). The linearised constraint lets fast
-    motions cross it now and then, and mink's own limit would then only hold them where they are: an arm once
-    inside the trunk stayed there for the rest of the clip."""
+def _solve(mink, configuration, problem: list, dt: float, attempts: tuple[list, ...]) -> tuple[np.ndarray, bool]:
+    """mink's QP velocity under the first set of limits in `attempts` that has a solution, and whether any set
+    before it had to be given up (the last set's failure raises)."""
+    for i, limits in enumerate(attempts):
+        try:
+            return mink.solve_ik(configuration, problem, dt, "daqp", damping=DAMPING, limits=limits), i > 0
+        except mink.NoSolutionFound:
+            if i == len(attempts) - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _separating_limit(mink, model: mujoco.MjModel, pairs: list[tuple[list[int], list[int]]],
+                      default_qpos: np.ndarray):
+    """mink's collision-avoidance limit with its bound corrected and made to push apart as well as hold.
+
+    Per guarded pair at distance d (within CLEARANCE_DETECTION), the QP's step Δq must satisfy
+    n·J·Δq ≥ −gain·(d − c): the pair may close at most `gain` of its gap to c per iteration, and one closer
+    than c (or inside the other) must open by that fraction. mink 1.3.0 divides this bound by the step's dt,
+    but its QP variable is Δq, not a velocity, so at 90 iterations a second pairs could close 90 times
+    faster than meant and fast arms went through the hips (2–6 cm deep in 34 of the 40 LAFAN1 clips on K1);
+    below c it held a pair where it was, so an arm once inside the trunk stayed there.
+    c is CLEARANCE, or half the pair's distance in the default pose where that is smaller (K1's hip-roll
+    cylinder stands 1 cm from its trunk: a full CLEARANCE there would be infeasible)."""
 
     class Separating(mink.CollisionAvoidanceLimit):
         def compute_qp_inequalities(self, configuration, dt):
             constraint = super().compute_qp_inequalities(configuration, dt)
             fromto = np.empty(6)
-            for row in np.flatnonzero(constraint.h <= self.bound_relaxation):
+            for row in np.flatnonzero(np.isfinite(constraint.h)):
                 g1, g2 = self.geom_id_pairs[row]
                 dist = mujoco.mj_geomDistance(self.model, configuration.data, g1, g2, self.collision_detection_distance,
                                               fromto)
-                constraint.h[row] += self.gain * (dist - self.minimum_distance_from_collisions)
+                constraint.h[row] = self.gain * (dist - self.clearance[row]) + self.bound_relaxation
             return constraint
 
-    return Separating(model, pairs, minimum_distance_from_collisions=CLEARANCE,
-                      collision_detection_distance=CLEARANCE_DETECTION)
+        def deepest(self, data: mujoco.MjData) -> float:
+            """The deepest penetration (m, ≥ 0) between two guarded geoms, from MuJoCo's collision detection as
+            `ufo_core.motion.plausibility` measures it."""
+            mujoco.mj_collision(self.model, data)
+            depth = 0.0
+            for c in data.contact[:data.ncon]:
+                if c.dist < -depth and (min(c.geom1, c.geom2), max(c.geom1, c.geom2)) in self.guarded:
+                    depth = -c.dist
+            return depth
+
+    limit = Separating(model, pairs, minimum_distance_from_collisions=CLEARANCE,
+                       collision_detection_distance=CLEARANCE_DETECTION)
+    d = mujoco.MjData(model)
+    d.qpos[:] = default_qpos
+    mujoco.mj_kinematics(model, d)
+    fromto = np.empty(6)
+    rest = np.array([mujoco.mj_geomDistance(model, d, g1, g2, CLEARANCE_DETECTION, fromto)
+                     for g1, g2 in limit.geom_id_pairs])
+    limit.clearance = np.clip(0.5 * rest, 0.0, CLEARANCE)
+    limit.guarded = {(min(g1, g2), max(g1, g2)) for g1, g2 in limit.geom_id_pairs}
+    return limit
 
 
 def _collision_pairs(target: Skeleton) -> list[tuple[list[int], list[int]]]:
-    """Geom groups kept apart: each arm against the trunk and both legs, the arms against each other, the left
-    leg against the right."""
+    """Geom groups kept apart: each arm against the trunk, both legs, the other arm and a head on neck joints
+    (K1: a fist against the head in fights), the left leg against the right, and each leg against the trunk."""
     m = target.robot.model
     colliders = [g for g in range(m.ngeom) if (m.geom_contype[g] or m.geom_conaffinity[g]) and m.geom_bodyid[g]]
 
@@ -421,7 +479,10 @@ def _collision_pairs(target: Skeleton) -> list[tuple[list[int], list[int]]]:
     carried = _descends(m, p["left_shoulder"].body, p["head"].body)
     head = [] if carried else below(p["head"].body)
     body = [g for g in colliders if g not in arms["left"] + arms["right"] + head]
-    return [(arms["left"], body), (arms["right"], body), (arms["left"], arms["right"]), (legs["left"], legs["right"])]
+    trunk = [g for g in body if g not in legs["left"] + legs["right"]]
+    pairs = [(arms["left"], body), (arms["right"], body), (arms["left"], arms["right"]), (legs["left"], legs["right"]),
+             (legs["left"], trunk), (legs["right"], trunk)]
+    return pairs + ([(arms["left"], head), (arms["right"], head)] if head else [])
 
 
 def _descends(m: mujoco.MjModel, body: int, ancestor: int) -> bool:

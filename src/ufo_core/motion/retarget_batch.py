@@ -72,7 +72,9 @@ class ClipResult:
     error_mean_m: float
     error_max_m: float
     ground_shift_max_m: float
-    relaxed_frames: int  # frames solved without the collision and speed constraints (infeasible together)
+    relaxed_frames: int  # frames solved without the speed (rarer: also the collision) constraint, infeasible together
+    separated_frames: int  # frames that needed extra iterations to get guarded geoms out of each other
+    penetrating_frames: int  # frames still ending with guarded geoms > PENETRATION_TOLERANCE inside each other
     scale: float  # target / source leg length
     plausibility: dict
     passed: bool
@@ -192,7 +194,8 @@ def _run(job: tuple[SourceClip, str]) -> ClipResult:
                       seconds=round(clip.duration, 3), keypoint_error_m=errors,
                       error_mean_m=round(float(stacked.mean()), 4), error_max_m=round(float(stacked.max()), 4),
                       ground_shift_max_m=round(float(np.abs(result.ground_shift).max()), 4),
-                      relaxed_frames=result.relaxed_frames, scale=round(result.scale, 4),
+                      relaxed_frames=result.relaxed_frames, separated_frames=result.separated_frames,
+                      penetrating_frames=result.penetrating_frames, scale=round(result.scale, 4),
                       plausibility=check.to_dict(), passed=check.ok, wall_s=round(time.perf_counter() - start, 2))
 
 
@@ -224,15 +227,16 @@ def _markdown(summary: dict) -> str:
              f"{t['max_limit_violation_rad']} rad), lowest foot point ≥ {t['min_foot_z_m']} m and median ≤ "
              f"{t['max_median_foot_z_m']} m, self-penetration ≤ {t['max_self_penetration_m']} m.", "",
              "| clip | frames | error mean (m) | error max (m) | worst keypoint | limit viol. max (rad) | "
-             "foot z min (m) | self-pen. max (m) | relaxed frames | passed |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "foot z min (m) | self-pen. max (m) | frames > 1 mm (%) | relaxed / separated frames | passed |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in clips:
         worst = max(c["keypoint_error_m"].items(), key=lambda kv: kv[1]["max"])[0]
         p = c["plausibility"]
         verdict = "yes" if c["passed"] else "no: " + "; ".join(p["failures"])
         lines.append(f"| {c['clip']} | {c['frames']} | {c['error_mean_m']:.4f} | {c['error_max_m']:.4f} | {worst} | "
                      f"{p['limit_violation_max_rad']:.4f} | {p['foot_z_min_m']:.4f} | "
-                     f"{p['self_penetration_max_m']:.4f} | {c['relaxed_frames']} | {verdict} |")
+                     f"{p['self_penetration_max_m']:.4f} | {p['self_penetration_frames_pct']:.2f} | "
+                     f"{c['relaxed_frames']} / {c.get('separated_frames', 0)} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 

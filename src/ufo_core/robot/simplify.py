@@ -19,6 +19,33 @@ Fitting rule (in the mesh's compiled frame, where MuJoCo stores its vertices):
   A rod-like mesh whose capsule still holds fewer than 90 % of its vertices (an L-shaped bracket) gets a box.
 * Otherwise an oriented box spanning the trimmed extents. PCA axes are ill-defined when the spread is
   nearly isotropic (a cube), so the mesh's own frame is tried too and the smaller box wins.
+
+Collider styles (`shapes`). `"fitted"` (the default) stops there. `"capsules"` goes on to turn every box and
+cylinder of a robot body (fitted or the MJCF's own) into capsules and spheres, because MuJoCo-Warp collides
+box and cylinder pairs through its general convex (CCD) path while sphere and capsule pairs (with each other
+and with the floor plane) have closed-form colliders (the reference's capsule-only G1 ran at 3.26 M physics
+steps/s on an H100, our fitted G1 at 2.16 M on an H200; this style's own GPU rate is still to be measured). The
+new shapes are derived from the box (a cylinder of radius R and half-height h counts as the box R, R, h of
+its frame), not refitted to the mesh, so both styles share one frame and one set of extents. With the box's
+half sizes sorted a ≥ b ≥ c:
+
+* Feet (the bodies named in `feet`; `build_sim_model` passes the spec's foot key bodies) keep their support:
+  a box on a foot becomes FOOT_ROWS thin capsules lying in its sole. The sole is the box face that looks
+  down at qpos0; the capsules run along the sole's longer side with their segment ends on the sole's short
+  edges, spaced evenly across its width from one long edge to the other, radius min(FOOT_CAPSULE_RADIUS,
+  half-thickness), each resting on the sole plane. A capsule touches a plane at its segment ends, so on
+  flat ground the outer rows touch exactly at the box's four sole corners and at the box's sole height (the
+  support polygon of a box-plane contact); the middle row covers the sole's interior for contacts with
+  other bodies. The price is that the geometry reaches one radius past the box's outline and that the
+  upper part of the box no longer collides. Spheres and capsules on a foot are kept; a cylinder on a foot
+  gets the rule of the next item.
+* Other boxes: a sphere when near-isotropic (a ≤ SPHERE_MAX_SPREAD × c), radius ∛(abc), the volume of the
+  ellipsoid inscribed in the box; else one capsule along the longest axis, radius √(bc), the area of the
+  inscribed ellipse of the cross-section, and half-length a − radius, so that it ends where the box ends
+  along its axis (a link keeps its reach, e.g. the lowest point of an ankle link).
+* Geoms of the world body (floors, terrain) are left alone. Every new geom copies the contact parameters
+  (contype, conaffinity, condim, priority, friction, solmix, solref, solimp, margin, gap; also group and
+  rgba) of the geom it replaces.
 """
 
 from __future__ import annotations
@@ -26,6 +53,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import mujoco
 import numpy as np
@@ -43,10 +71,24 @@ LENGTH_PERCENTILE = 98.0
 MIN_CAPSULE_COVERAGE = 0.9
 #: Smallest half size of a fitted primitive (metres); keeps degenerate (flat) meshes compilable.
 MIN_HALF_SIZE = 1e-3
+#: "capsules" style: a box whose longest half size is at most this × its shortest becomes a sphere.
+SPHERE_MAX_SPREAD = 1.25
+#: "capsules" style, feet: capsules across the sole (≥ 2: both long edges, then evenly between) and their
+#: radius (metres; at most the sole box's half-thickness).
+FOOT_ROWS = 3
+FOOT_CAPSULE_RADIUS = 0.005
+
+ColliderStyle = Literal["fitted", "capsules"]
+COLLIDER_STYLES: tuple[str, ...] = ("fitted", "capsules")
 
 _MESH = mujoco.mjtGeom.mjGEOM_MESH
 _CAPSULE = mujoco.mjtGeom.mjGEOM_CAPSULE
 _BOX = mujoco.mjtGeom.mjGEOM_BOX
+_SPHERE = mujoco.mjtGeom.mjGEOM_SPHERE
+_CYLINDER = mujoco.mjtGeom.mjGEOM_CYLINDER
+#: Geom attributes the "capsules" style copies from a replaced geom onto the geoms that replace it.
+_CONTACT_ATTRS = ("contype", "conaffinity", "condim", "priority", "friction", "solmix", "solref", "solimp",
+                  "margin", "gap", "group", "rgba")
 
 
 @dataclass(frozen=True)
@@ -81,6 +123,17 @@ class FittedGeom:
 
 
 @dataclass(frozen=True)
+class ConvertedGeom:
+    """One box or cylinder that the "capsules" style replaced, and what replaced it."""
+
+    body: str
+    geom: str
+    before: str  # box or cylinder
+    after: tuple[str, ...]  # e.g. ("capsule",) or ("capsule", "capsule", "capsule") on a foot
+    foot: bool
+
+
+@dataclass(frozen=True)
 class SimplifyReport:
     """Before/after numbers. Model sizes are `MjModel.nbuffer` (bytes of the compiled model's data buffer,
     dominated by mesh vertices, faces and convex hulls); XML sizes are UTF-8 bytes of `MjSpec.to_xml()`."""
@@ -94,6 +147,8 @@ class SimplifyReport:
     xml_bytes_before: int
     xml_bytes_after: int
     fits: list[FittedGeom] = field(default_factory=list)
+    shapes: str = "fitted"
+    converted: list[ConvertedGeom] = field(default_factory=list)
 
     def format(self) -> str:
         """Plain-text summary for the CLI."""
@@ -108,6 +163,10 @@ class SimplifyReport:
                  f"mesh colliders replaced: {len(self.fits)}"]
         if worst is not None:
             lines.append(f"lowest vertex coverage: {worst.coverage:.1%} ({worst.body}, {worst.primitive})")
+        if self.shapes != "fitted":
+            feet = sum(c.foot for c in self.converted)
+            lines.append(f"collider style '{self.shapes}': {len(self.converted)} boxes/cylinders replaced "
+                         f"({feet} foot soles)")
         return "\n".join(lines)
 
 
@@ -185,13 +244,19 @@ def _box(origin: np.ndarray, axes: np.ndarray, lo: np.ndarray, hi: np.ndarray) -
     return Primitive(_BOX, half, origin + axes @ ((lo + hi) / 2.0), axes)
 
 
-def simplify_collisions(mjcf_path: Path, *, keep_visuals: bool = False) -> SimplifiedModel:
-    """Replace mesh collision geoms of the MJCF at `mjcf_path` by fitted primitives (see module docstring).
+def simplify_collisions(mjcf_path: Path, *, keep_visuals: bool = False, shapes: ColliderStyle = "fitted",
+                        feet: tuple[str, ...] = ()) -> SimplifiedModel:
+    """Replace mesh collision geoms of the MJCF at `mjcf_path` by fitted primitives (see module docstring);
+    with `shapes="capsules"`, then replace every box and cylinder of a robot body by capsules and spheres,
+    with sole rows on the bodies named in `feet`.
 
     Collision geoms are those with a nonzero contype or conaffinity, or named in an explicit contact pair.
     Everything else (joints, inertias, actuators, keyframes, excludes) is kept; body inertias are frozen to
     their compiled values so that removing geoms cannot change a mass.
     """
+    if shapes not in COLLIDER_STYLES:
+        raise ConfigError(f"unknown collider style {shapes!r}; choose one of {', '.join(COLLIDER_STYLES)}",
+                          field="colliders")
     path = Path(mjcf_path).expanduser().resolve()
     try:
         spec = mujoco.MjSpec.from_file(str(path))
@@ -203,18 +268,35 @@ def simplify_collisions(mjcf_path: Path, *, keep_visuals: bool = False) -> Simpl
     geoms = _spec_geoms_by_id(spec, original, path)
     colliders = collision_geoms(original)
 
+    missing = [f for f in feet if mujoco.mj_name2id(original, mujoco.mjtObj.mjOBJ_BODY, f) < 0]
+    if missing:
+        raise ConfigError(f"feet {missing} are not bodies of the MJCF", field="colliders", source=path)
+    foot_ids = {mujoco.mj_name2id(original, mujoco.mjtObj.mjOBJ_BODY, f) for f in feet}
+    down = _body_down_at_qpos0(original)
+
     _freeze_inertias(spec, original)
     fits: list[FittedGeom] = []
+    converted: list[ConvertedGeom] = []
     for gid, geom in enumerate(geoms):
         if gid not in colliders:
             if not keep_visuals:
                 spec.delete(geom)
-        elif original.geom_type[gid] == _MESH:
-            fits.append(_replace_mesh(spec, geom, original, gid))
-        elif geom.meshname:  # a primitive MuJoCo fitted to a mesh: keep its compiled shape, drop the mesh
-            _set_pose(spec, geom, original.geom_pos[gid], _quat_to_mat(original.geom_quat[gid]))
-            geom.size = original.geom_size[gid]
-            geom.meshname = ""
+            continue
+        if original.geom_type[gid] == _MESH:
+            fit, prim = _replace_mesh(spec, geom, original, gid)
+            fits.append(fit)
+            shape = (prim.type, prim.size, *_body_pose(original, gid, prim))
+        else:
+            shape = (original.geom_type[gid], original.geom_size[gid], original.geom_pos[gid],
+                     _quat_to_mat(original.geom_quat[gid]))
+            if geom.meshname:  # a primitive MuJoCo fitted to a mesh: keep its compiled shape, drop the mesh
+                _set_pose(spec, geom, shape[2], shape[3])
+                geom.size = shape[1]
+                geom.meshname = ""
+        body = int(original.geom_bodyid[gid])
+        if shapes == "capsules" and body > 0 and int(shape[0]) in (_BOX, _CYLINDER):
+            converted.append(_replace_with_capsules(spec, geom, original, gid, shape,
+                                                    down[body] if body in foot_ids else None))
     used = {g.meshname for g in spec.geoms if g.meshname}
     for mesh in [m for m in spec.meshes if m.name not in used]:
         spec.delete(mesh)
@@ -228,7 +310,8 @@ def simplify_collisions(mjcf_path: Path, *, keep_visuals: bool = False) -> Simpl
         geom_types_before=_type_counts(original), geom_types_after=_type_counts(model),
         collision_geoms_before=len(colliders), collision_geoms_after=len(collision_geoms(model)),
         model_bytes_before=int(original.nbuffer), model_bytes_after=int(model.nbuffer),
-        xml_bytes_before=len(xml_before.encode()), xml_bytes_after=len(xml.encode()), fits=fits)
+        xml_bytes_before=len(xml_before.encode()), xml_bytes_after=len(xml.encode()), fits=fits, shapes=shapes,
+        converted=converted)
     return SimplifiedModel(model=model, xml=xml, report=report, source=path)
 
 
@@ -271,7 +354,8 @@ def _freeze_inertias(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
 
 
-def _replace_mesh(spec: mujoco.MjSpec, geom: mujoco.MjsGeom, model: mujoco.MjModel, gid: int) -> FittedGeom:
+def _replace_mesh(spec: mujoco.MjSpec, geom: mujoco.MjsGeom, model: mujoco.MjModel,
+                  gid: int) -> tuple[FittedGeom, Primitive]:
     mesh_id = int(model.geom_dataid[gid])
     start, count = model.mesh_vertadr[mesh_id], model.mesh_vertnum[mesh_id]
     vertices = np.asarray(model.mesh_vert[start:start + count], dtype=float)
@@ -283,9 +367,92 @@ def _replace_mesh(spec: mujoco.MjSpec, geom: mujoco.MjsGeom, model: mujoco.MjMod
     geom.size = prim.size
     geom.fromto = [np.nan] * 6
     geom.meshname = ""
-    return FittedGeom(body=model.body(model.geom_bodyid[gid]).name, geom=geom.name, mesh=mesh_name,
-                      primitive=_type_name(prim.type), size=tuple(float(s) for s in prim.size),
-                      coverage=float(prim.contains(vertices).mean()))
+    fit = FittedGeom(body=model.body(model.geom_bodyid[gid]).name, geom=geom.name, mesh=mesh_name,
+                     primitive=_type_name(prim.type), size=tuple(float(s) for s in prim.size),
+                     coverage=float(prim.contains(vertices).mean()))
+    return fit, prim
+
+
+def _body_pose(model: mujoco.MjModel, gid: int, prim: Primitive) -> tuple[np.ndarray, np.ndarray]:
+    """Pose (pos, rotation matrix) in the body frame of primitive `prim`, fitted in geom `gid`'s mesh frame."""
+    geom_rot = _quat_to_mat(model.geom_quat[gid])
+    return model.geom_pos[gid] + geom_rot @ prim.pos, geom_rot @ prim.rot
+
+
+# ---------------------------------------------------------------------- "capsules" style
+def _body_down_at_qpos0(model: mujoco.MjModel) -> np.ndarray:
+    """World −z in each body's frame at qpos0, (nbody, 3): which way a foot's sole faces."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    return np.einsum("bji,j->bi", data.xmat.reshape(-1, 3, 3), [0.0, 0.0, -1.0])
+
+
+def box_half_sizes(geom_type: int, size: np.ndarray) -> np.ndarray:
+    """Half sizes of a box, or of a cylinder's box (radius, radius, half-height), in the geom's frame."""
+    if int(geom_type) == _CYLINDER:
+        return np.array([size[0], size[0], size[1]], dtype=float)
+    return np.asarray(size[:3], dtype=float)
+
+
+def capsules_for_box(half: np.ndarray, pos: np.ndarray, rot: np.ndarray,
+                     sole_down: np.ndarray | None = None) -> list[Primitive]:
+    """Capsules or a sphere replacing the box of half sizes `half` at (`pos`, `rot`), all in one frame (the
+    body's). `sole_down`: for a foot, the downward direction in that frame; the box becomes sole rows. Rules
+    in the module docstring."""
+    if sole_down is not None:
+        return _sole_capsules(half, pos, rot, np.asarray(sole_down, dtype=float))
+    order = np.argsort(-half, kind="stable")  # longest first; ties keep the frame's order
+    a, b, c = half[order]
+    if a <= SPHERE_MAX_SPREAD * c:
+        radius = float(np.cbrt(a * b * c))
+        return [Primitive(_SPHERE, np.array([radius, 0.0, 0.0]), np.asarray(pos, dtype=float), np.eye(3))]
+    radius = float(np.sqrt(b * c))
+    axes = rot[:, order[[1, 2, 0]]]  # capsules lie along their local z
+    if np.linalg.det(axes) < 0:
+        axes[:, 0] *= -1.0
+    return [Primitive(_CAPSULE, np.array([radius, max(a - radius, MIN_HALF_SIZE), 0.0]),
+                      np.asarray(pos, dtype=float), axes)]
+
+
+def _sole_capsules(half: np.ndarray, pos: np.ndarray, rot: np.ndarray, down: np.ndarray) -> list[Primitive]:
+    normal_axis = int(np.argmax(np.abs(rot.T @ down)))
+    normal = rot[:, normal_axis] * np.sign(rot[:, normal_axis] @ down)  # points out of the sole
+    length_axis, width_axis = sorted((i for i in range(3) if i != normal_axis), key=lambda i: -half[i])
+    along, across = rot[:, length_axis], rot[:, width_axis]
+    thick, length, width = half[normal_axis], half[length_axis], half[width_axis]
+    radius = min(FOOT_CAPSULE_RADIUS, thick)
+    side = np.cross(along, normal)  # capsule frame: x, y across the capsule, z along it, right-handed
+    frame = np.column_stack([normal, side, along])
+    out = []
+    for offset in np.linspace(-width, width, FOOT_ROWS):
+        centre = pos + normal * (thick - radius) + across * offset
+        out.append(Primitive(_CAPSULE, np.array([radius, length, 0.0]), centre, frame))
+    return out
+
+
+def _replace_with_capsules(spec: mujoco.MjSpec, geom: mujoco.MjsGeom, model: mujoco.MjModel, gid: int,
+                           shape: tuple, sole_down: np.ndarray | None) -> ConvertedGeom:
+    """Turn `geom` (a box or cylinder with body-frame `shape` = (type, size, pos, rot)) into the first of its
+    replacements and add the others to its body, with the same contact parameters."""
+    geom_type, size, pos, rot = shape
+    before = _type_name(geom_type)
+    prims = capsules_for_box(box_half_sizes(geom_type, size), pos, rot, sole_down)
+    for i, prim in enumerate(prims):
+        if i == 0:
+            target = geom
+        else:
+            target = geom.parent.add_geom()
+            if geom.name:
+                target.name = f"{geom.name}_sole{i}"
+            for attr in _CONTACT_ATTRS:
+                setattr(target, attr, getattr(geom, attr))
+        _set_pose(spec, target, prim.pos, prim.rot)
+        target.type = prim.type
+        target.size = prim.size
+        target.fromto = [np.nan] * 6
+        target.meshname = ""
+    return ConvertedGeom(body=model.body(model.geom_bodyid[gid]).name, geom=geom.name, before=before,
+                         after=tuple(_type_name(p.type) for p in prims), foot=sole_down is not None)
 
 
 def _set_pose(spec: mujoco.MjSpec, geom: mujoco.MjsGeom, body_pos: np.ndarray, body_rot: np.ndarray) -> None:

@@ -5,7 +5,10 @@ by one PD position actuator per control joint (Kp, Kd from the spec, torque clam
 joint armature and friction come from the spec, the physics rate is set, a floor is added where the MJCF has
 none, and a net contact-force sensor is attached to each body the environment watches (feet, contact and
 undesired-contact bodies). For training, mesh colliders are replaced by fitted primitives and visual
-geometry is dropped (`ufo_core.robot.simplify`); the rendering model keeps the meshes.
+geometry is dropped (`ufo_core.robot.simplify`); the rendering model keeps the meshes. `colliders` picks
+the style of the training model's colliders: "fitted" (capsules, boxes, and the MJCF's own cylinders and
+spheres) or "capsules" (boxes and cylinders turned into capsules and spheres, the feet's soles into rows of
+thin capsules; faster in MuJoCo-Warp, see the simplify module).
 
 Fitted primitives are a little larger than the meshes, so neighbouring links (hip roll in the pelvis, elbow
 and wrist, shoulder and torso on G1) can overlap in the default pose and would push each other with kN
@@ -21,6 +24,7 @@ import mujoco
 import numpy as np
 
 from ufo_core.robot.model import RobotModel
+from ufo_core.robot.simplify import ColliderStyle
 
 #: Frictionloss on every control joint, as in the reference's actuator model.
 JOINT_FRICTIONLOSS = 0.01
@@ -47,20 +51,28 @@ class SimModel:
 
 def watched_bodies(robot: RobotModel) -> list[str]:
     """Bodies whose contact force the environment reads: feet first, then contact and undesired bodies."""
-    kb = robot.spec.key_bodies
-    feet = [robot.spec.extended(b).parent if robot.spec.extended(b) else b for b in (kb.left_foot, kb.right_foot)]
     out: list[str] = []
-    for name in [*feet, *robot.spec.contact_bodies, *robot.spec.undesired_contact_bodies]:
+    for name in [*foot_bodies(robot), *robot.spec.contact_bodies, *robot.spec.undesired_contact_bodies]:
         if name not in out:
             out.append(name)
     return out
 
 
-def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_training: bool = True) -> SimModel:
+def foot_bodies(robot: RobotModel) -> tuple[str, ...]:
+    """The MJCF bodies of the spec's feet (an extended foot's parent)."""
+    kb = robot.spec.key_bodies
+    return tuple(robot.spec.extended(b).parent if robot.spec.extended(b) else b for b in (kb.left_foot, kb.right_foot))
+
+
+def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_training: bool = True,
+                    colliders: ColliderStyle = "fitted") -> SimModel:
+    """The simulation model of `robot` (module docstring). `colliders` applies to the training model only;
+    the rendering model (`for_training=False`) keeps the MJCF's own geometry."""
     if for_training:
         from ufo_core.robot.simplify import simplify_collisions
 
-        spec = mujoco.MjSpec.from_string(simplify_collisions(robot.mjcf_path).xml)
+        simplified = simplify_collisions(robot.mjcf_path, shapes=colliders, feet=foot_bodies(robot))
+        spec = mujoco.MjSpec.from_string(simplified.xml)
     else:
         spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
     spec.option.timestep = 1.0 / physics_hz
