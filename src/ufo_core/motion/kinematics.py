@@ -63,8 +63,8 @@ def forward_kinematics(robot: RobotModel, clip: MotionClip) -> BodyTrajectory:
         geom_mat[t] = d.geom_xmat[feet]
     geom_mat = geom_mat.reshape(-1, len(feet), 3, 3)
     split = len(left)
-    foot_z = np.stack([_lowest_point(m, left, geom_pos[:, :split], geom_mat[:, :split]),
-                       _lowest_point(m, right, geom_pos[:, split:], geom_mat[:, split:])], axis=1)
+    low = lowest_world_z(m, feet, geom_pos, geom_mat)  # fmin: geoms without a lowest point (NaN) do not count
+    foot_z = np.stack([np.fmin.reduce(low[:, :split], axis=1), np.fmin.reduce(low[:, split:], axis=1)], axis=1)
     ext_pos, ext_quat = _extended(robot, pos, quat)
     return BodyTrajectory(pos=np.concatenate([pos, ext_pos], axis=1), quat=np.concatenate([quat, ext_quat], axis=1),
                           foot_z=foot_z)
@@ -80,29 +80,45 @@ def foot_geoms(robot: RobotModel, role: str) -> np.ndarray:
                      and (m.geom_contype[g] or m.geom_conaffinity[g])], dtype=int)
 
 
-def _lowest_point(m: mujoco.MjModel, geoms: np.ndarray, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
-    """Lowest world z over the given geoms' surfaces, per frame; xpos (T, G, 3), xmat (T, G, 3, 3)."""
-    lows = []
+def lowest_local_points(m: mujoco.MjModel, geoms: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+    """(..., G, 3): the lowest point of each geom's surface (in world z) in the geom's own frame, for geom
+    orientations `xmat` (..., G, 3, 3); NaN for geom types without a lowest point (planes, height fields).
+    Where a whole edge or face is lowest (a level box), its centre."""
+    out = np.full(xmat.shape[:-1], np.nan)
     for k, g in enumerate(geoms):
-        z, up, s = xpos[:, k, 2], xmat[:, k, 2], m.geom_size[g]  # up: world z row of the rotation
-        kind = m.geom_type[g]
+        up = xmat[..., k, 2, :]  # the world z axis in the geom's frame
+        s, kind = m.geom_size[g], mujoco.mjtGeom(int(m.geom_type[g]))
         if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-            low = z - s[0]
-        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            low = z - s[0] - s[1] * np.abs(up[:, 2])
-        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            low = z - s[1] * np.abs(up[:, 2]) - s[0] * np.sqrt(np.clip(1.0 - up[:, 2] ** 2, 0.0, None))
+            local = -s[0] * up
+        elif kind in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+            local = np.zeros_like(up)
+            local[..., 2] = -np.sign(up[..., 2]) * s[1]
+            if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                local -= s[0] * up
+            else:
+                flat = up.copy()
+                flat[..., 2] = 0.0
+                norm = np.linalg.norm(flat, axis=-1, keepdims=True)
+                local -= s[0] * np.where(norm > 1e-9, flat / np.maximum(norm, 1e-12), 0.0)
         elif kind == mujoco.mjtGeom.mjGEOM_BOX:
-            low = z - np.abs(up) @ s
+            local = -np.sign(up) * s
         elif kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-            low = z - np.linalg.norm(up * s, axis=-1)
+            stretched = up * s**2
+            local = -stretched / np.linalg.norm(up * s, axis=-1, keepdims=True)
         elif kind == mujoco.mjtGeom.mjGEOM_MESH:
             start, count = m.mesh_vertadr[m.geom_dataid[g]], m.mesh_vertnum[m.geom_dataid[g]]
-            low = z + np.min(up @ m.mesh_vert[start:start + count].T, axis=-1)
+            verts = m.mesh_vert[start:start + count]
+            local = verts[np.argmin(up @ verts.T, axis=-1)]
         else:
             continue
-        lows.append(low)
-    return np.min(lows, axis=0) if lows else np.full(xpos.shape[0], np.nan)
+        out[..., k, :] = local
+    return out
+
+
+def lowest_world_z(m: mujoco.MjModel, geoms: np.ndarray, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+    """(..., G): the world height of each geom's lowest surface point, for geom centres `xpos` (..., G, 3) and
+    orientations `xmat` (..., G, 3, 3); NaN where `lowest_local_points` has none."""
+    return xpos[..., 2] + np.einsum("...gj,...gj->...g", xmat[..., 2, :], lowest_local_points(m, geoms, xmat))
 
 
 def _extended(robot: RobotModel, pos: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from ufo_core.motion.clip import MotionClip
-from ufo_core.motion.kinematics import clip_qpos, foot_geoms, forward_kinematics
+from ufo_core.motion.kinematics import clip_qpos, foot_geoms, forward_kinematics, lowest_local_points
 from ufo_core.robot.model import RobotModel
 
 FEET = ("left_foot", "right_foot")
@@ -216,41 +216,6 @@ def foot_contacts(robot: RobotModel, clip: MotionClip) -> FootContacts:
         height.append(now[:, 2])
         velocity.append((later - now[:-1]) * clip.fps)
     return FootContacts(height=np.stack(height, axis=1), velocity=np.stack(velocity, axis=1))
-
-
-def lowest_local_points(m: mujoco.MjModel, geoms: np.ndarray, xmat: np.ndarray) -> np.ndarray:
-    """(..., G, 3): the lowest point of each geom's surface (in world z) in the geom's own frame, for geom
-    orientations `xmat` (..., G, 3, 3); NaN for geom types without a lowest point (planes, height fields).
-    Where a whole edge or face is lowest (a level box), its centre."""
-    out = np.full(xmat.shape[:-1], np.nan)
-    for k, g in enumerate(geoms):
-        up = xmat[..., k, 2, :]  # the world z axis in the geom's frame
-        s, kind = m.geom_size[g], mujoco.mjtGeom(int(m.geom_type[g]))
-        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-            local = -s[0] * up
-        elif kind in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
-            local = np.zeros_like(up)
-            local[..., 2] = -np.sign(up[..., 2]) * s[1]
-            if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-                local -= s[0] * up
-            else:
-                flat = up.copy()
-                flat[..., 2] = 0.0
-                norm = np.linalg.norm(flat, axis=-1, keepdims=True)
-                local -= s[0] * np.where(norm > 1e-9, flat / np.maximum(norm, 1e-12), 0.0)
-        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
-            local = -np.sign(up) * s
-        elif kind == mujoco.mjtGeom.mjGEOM_ELLIPSOID:
-            stretched = up * s**2
-            local = -stretched / np.linalg.norm(up * s, axis=-1, keepdims=True)
-        elif kind == mujoco.mjtGeom.mjGEOM_MESH:
-            start, count = m.mesh_vertadr[m.geom_dataid[g]], m.mesh_vertnum[m.geom_dataid[g]]
-            verts = m.mesh_vert[start:start + count]
-            local = verts[np.argmin(up @ verts.T, axis=-1)]
-        else:
-            continue
-        out[..., k, :] = local
-    return out
 
 
 @dataclass(frozen=True)

@@ -51,8 +51,8 @@ import numpy as np
 from ufo_core import rotations
 from ufo_core.errors import ConfigError
 from ufo_core.motion.clip import MotionClip
-from ufo_core.motion.kinematics import clip_qpos, foot_geoms, forward_kinematics, limb_root
-from ufo_core.motion.plausibility import FEET, FootContacts, foot_contacts, lowest_local_points, true_runs
+from ufo_core.motion.kinematics import clip_qpos, foot_geoms, forward_kinematics, limb_root, lowest_world_z
+from ufo_core.motion.plausibility import FEET, FootContacts, foot_contacts, true_runs
 from ufo_core.robot.model import RobotModel
 
 #: Keypoints tracked by the IK, in report order.
@@ -399,7 +399,7 @@ def sole_drop(target: Skeleton, foot: str, quat: np.ndarray) -> np.ndarray:
         mujoco.mju_quat2Mat(local[k].reshape(9), m.geom_quat[g])
     xmat = np.einsum("tij,gjk->tgik", body, local)
     centre = np.einsum("tij,gj->tgi", body, m.geom_pos[geoms] - point.offset)
-    low = centre[..., 2] + np.einsum("tgj,tgj->tg", xmat[..., 2, :], lowest_local_points(m, geoms, xmat))
+    low = lowest_world_z(m, geoms, centre, xmat)
     return -np.nanmin(low, axis=1)
 
 
