@@ -17,9 +17,11 @@ from ufo_core.env.gym import GymVectorEnv
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.robot.model import RobotModel
 
+needs_gl = pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None and "MUJOCO_GL" not in os.environ,
+                              reason="no OSMesa (apt-get install libosmesa6) and no MUJOCO_GL set")
 
-@pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None and "MUJOCO_GL" not in os.environ,
-                    reason="no OSMesa (apt-get install libosmesa6) and no MUJOCO_GL set")
+
+@needs_gl
 def test_render_writes_a_playable_mp4(tmp_path):
     import imageio.v2 as imageio
 
@@ -33,6 +35,39 @@ def test_render_writes_a_playable_mp4(tmp_path):
     assert len(frames) == 11  # 0.2 s at 50 Hz, both ends
     assert frames[0].shape[:2] == (64, 96)
     assert frames[0].std() > 5  # a robot on a floor, not a blank image
+
+
+def test_render_without_an_mp4_encoder_says_so_and_writes_nothing(tmp_path, monkeypatch):
+    from ufo_core.sim.video import VideoError, render_qpos
+
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # how Python marks a package as not importable
+    robot = RobotModel.load(g1_spec())
+    out = tmp_path / "clip.mp4"
+    with pytest.raises(VideoError, match="pip install imageio-ffmpeg"):
+        render_qpos(robot, np.tile(robot.model.qpos0, (3, 1)), out, fps=50.0)
+    assert list(tmp_path.iterdir()) == []
+
+
+@needs_gl
+def test_a_render_that_fails_at_the_end_leaves_no_partial_video(tmp_path):
+    """Every frame is encoded, then the finished file cannot take its name (a folder has it): the error
+    propagates and the partial file is gone, so no half-written video is ever left under any name. (`ufo sim
+    render` refuses a folder up front; the library call shows the clean-up.)"""
+    taken = tmp_path / "clip.mp4"
+    taken.mkdir()
+    script = ("import sys, numpy as np; from pathlib import Path\n"
+              "from ufo_core.sim.video import choose_gl; choose_gl()\n"
+              "from ufo_robots.g1 import g1_spec; from ufo_core.robot.model import RobotModel\n"
+              "from ufo_core.sim.video import render_qpos\n"
+              "robot = RobotModel.load(g1_spec())\n"
+              "render_qpos(robot, np.tile(robot.model.qpos0, (3, 1)), Path(sys.argv[1]), fps=50.0, width=64, "
+              "height=48)\n")
+    result = subprocess.run([sys.executable, "-c", script, str(taken)], capture_output=True, text=True, timeout=300)
+    assert result.returncode != 0 and "IsADirectoryError" in result.stderr, result.stderr[-2000:]
+    assert [p.name for p in tmp_path.iterdir()] == ["clip.mp4"] and not any(taken.iterdir())
+    cli = subprocess.run([sys.executable, "-m", "ufo_core", "sim", "render", "--out", str(taken)],
+                         capture_output=True, text=True, timeout=120, env={**os.environ, "COLUMNS": "400"})
+    assert cli.returncode != 0 and "is a folder" in cli.stderr + cli.stdout and "Traceback" not in cli.stderr
 
 
 @pytest.fixture(scope="module")

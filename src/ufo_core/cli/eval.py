@@ -198,14 +198,17 @@ def prompt(
 
 
 def _videos(robot, recording, out: Path, **kwargs) -> None:
-    """Render, or say why not: a machine without an OpenGL platform still gets every number and plot."""
+    """Render, or say why not: a machine without an MP4 encoder or an OpenGL platform still gets every number
+    and plot."""
+    from rich.markup import escape
+
     from ufo_core.eval.report import render_videos
+    from ufo_core.sim.video import VideoError
 
     try:
         render_videos(robot, recording, out, **kwargs)
-    except Exception as e:  # mujoco raises FatalError, RuntimeError or OSError, by GL platform
-        console.print(f"[yellow]videos skipped: no offscreen OpenGL here ({type(e).__name__}: {e}); set MUJOCO_GL "
-                      "to egl or osmesa, or pass --videos 0[/]")
+    except VideoError as e:
+        console.print(f"[yellow]videos skipped: {escape(str(e))}; or pass --videos 0[/]")
 
 
 def _goal_pose(trained, spec: str):

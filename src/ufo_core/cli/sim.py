@@ -37,6 +37,9 @@ def render(out: Path = typer.Option(Path("runs/video.mp4")), robot: str = typer.
            seconds: float = typer.Option(5.0), width: int = typer.Option(640), height: int = typer.Option(480)) -> None:
     """Render a clip to MP4 offscreen: as recorded (reference) or simulated with the PD targets set to its
     joint positions (pd, open loop: shows what the physics does without a policy)."""
+    if out.is_dir():
+        raise typer.BadParameter(f"{out} is a folder; give the video's file name, e.g. {out / 'video.mp4'}",
+                                 param_hint="--out")
     from ufo_core.sim.video import choose_gl
 
     choose_gl()  # before anything imports mujoco

@@ -13,8 +13,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ufo_core.errors import UfoError
+
 if TYPE_CHECKING:  # importing the robot model imports mujoco, which must wait for choose_gl()
     from ufo_core.robot.model import RobotModel
+
+
+class VideoError(UfoError):
+    """No video can be written here: no MP4 encoder or no offscreen OpenGL platform. Callers that also write
+    numbers and plots (`ufo eval`, `ufo prompt`) report it and go on."""
 
 
 def choose_gl() -> str:
@@ -43,6 +50,10 @@ def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Pat
 
     from ufo_core.sim.model_builder import build_sim_model
 
+    try:  # without it imageio falls back to a plugin that writes no MP4 (seen: a TIFF named .mp4)
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError as e:
+        raise VideoError(f"writing {out.name} needs an MP4 encoder: pip install imageio-ffmpeg") from e
     panels = [np.asarray(q) for q in (qpos if isinstance(qpos, list) else [qpos])]
     if len({p.shape[0] for p in panels}) != 1:
         raise ValueError(f"side-by-side trajectories must have equal length, got {[p.shape[0] for p in panels]}")
@@ -55,9 +66,16 @@ def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Pat
     camera.trackbodyid = int(model.body_rootid[1])
     camera.distance, camera.azimuth, camera.elevation = distance, azimuth, elevation
     out.parent.mkdir(parents=True, exist_ok=True)
-    renderer = mujoco.Renderer(model, height=height, width=width)
     try:
-        with imageio.get_writer(out, fps=fps, codec="libx264", quality=7, macro_block_size=8) as writer:
+        renderer = mujoco.Renderer(model, height=height, width=width)
+    except Exception as e:  # mujoco raises FatalError, RuntimeError, OSError or ImportError, by GL platform
+        raise VideoError(f"no offscreen OpenGL platform for {out.name} (MUJOCO_GL="
+                         f"{os.environ.get('MUJOCO_GL', 'unset')}: {type(e).__name__}: {e}); set MUJOCO_GL to egl "
+                         "(NVIDIA) or osmesa (apt-get install libosmesa6)") from e
+    partial = out.with_name(f"{out.stem}.partial{out.suffix}")  # a failed render leaves no half-written video
+    try:
+        with imageio.get_writer(partial, format="FFMPEG", fps=fps, codec="libx264", quality=7,
+                                macro_block_size=8) as writer:
             for t in range(panels[0].shape[0]):
                 images = []
                 for panel in panels:
@@ -66,6 +84,8 @@ def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Pat
                     renderer.update_scene(data, camera)
                     images.append(renderer.render())
                 writer.append_data(np.concatenate(images, axis=1))
+        partial.replace(out)
     finally:
         renderer.close()  # one left to interpreter shutdown prints a ctypes error
+        partial.unlink(missing_ok=True)
     return out
