@@ -4,6 +4,8 @@
 # The same budget and network overrides for every algorithm, so their reports compare.
 #   bash benchmarks/short_budget.sh ALGO SECONDS OUT_DIR [--set KEY=VALUE ...]   (after `. benchmarks/gpu_env.sh`)
 # Extra --set options go to training after the script's own (e.g. --set train.buffer_size=200000 on a small host).
+# STAGE=train or STAGE=eval runs one half, so that a budget near a call's 10-minute limit trains in one call and
+# is evaluated in the next on the same warm machine (the run stays in /tmp/ufo-short-ALGO); default: both.
 # Networks: the paper's widths at depth 2 (2048 → 1024 wide, 6 → 2 deep), so that a few minutes hold thousands of
 # updates; schedules are each algorithm's paper preset. TeCH's TE-only phase is cut to 20k transitions and its
 # learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
@@ -25,9 +27,15 @@ case $algo in
                --set agent.lr_critic=3e-4 --set agent.lr_aux_critic=3e-4 --set agent.lr_discriminator=1e-4
                --set agent.lr_dual=1e-3) ;;
 esac
-rm -rf "$run"
-python3 benchmarks/train_run.py --algo "$algo" --preset paper --lafan "$LAFAN" --test-data "$G1_MOVES" \
-  --env-steps 102400000 --seconds "$seconds" --run-dir "$run" --out "$out/${algo}_train.json" \
-  --set train.tensorboard=false --set env.backend=mujoco --set train.precision=bfloat16 "${nets[@]}" "$@" | tail -n 30
+stage=${STAGE:-all}
+case $stage in all|train|eval) ;; *) echo "STAGE is all, train or eval, not '$stage'" >&2; exit 2 ;; esac
+if [ "$stage" != eval ]; then
+  rm -rf "$run"
+  python3 benchmarks/train_run.py --algo "$algo" --preset paper --lafan "$LAFAN" --test-data "$G1_MOVES" \
+    --env-steps 102400000 --seconds "$seconds" --run-dir "$run" --out "$out/${algo}_train.json" \
+    --set train.tensorboard=false --set env.backend=mujoco --set train.precision=bfloat16 "${nets[@]}" "$@" | tail -n 30
+fi
+[ "$stage" = train ] && exit 0
+[ -d "$run" ] || { echo "no trained run in $run: run STAGE=train first (on this machine)" >&2; exit 2; }
 python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --videos 2 --backend mujoco
 tar -czf "$out/${algo}_eval.tar.gz" -C "$out" "${algo}_eval" && rm -rf "${out:?}/${algo}_eval"
