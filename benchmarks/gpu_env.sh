@@ -13,3 +13,4 @@ vendor=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json  # the driver's
 [ -f "$vendor" ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$vendor
 export LAFAN=/tmp/ufo-gpu/lafan1_g1
 export G1_MOVES=/tmp/ufo-gpu/g1_moves
+export PYTHONWARNINGS="ignore::SyntaxWarning"  # POT, installed without compiled bytecode, warns on every import
