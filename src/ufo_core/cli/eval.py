@@ -209,6 +209,9 @@ def _videos(robot, recording, out: Path, **kwargs) -> None:
         render_videos(robot, recording, out, **kwargs)
     except VideoError as e:
         console.print(f"[yellow]videos skipped: {escape(str(e))}; or pass --videos 0[/]")
+    except Exception as e:  # a render that fails after it started: the evaluation's numbers still count
+        console.print(f"[red]videos failed ({type(e).__name__}: {escape(str(e))}); the numbers and plots are "
+                      "unaffected; pass --videos 0 to skip them[/]")
 
 
 def _goal_pose(trained, spec: str):
