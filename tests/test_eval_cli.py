@@ -124,9 +124,11 @@ def evaluated(run: Path) -> tuple[Path, Result]:
 def test_eval_writes_strict_json_with_every_suite_and_split_summaries(evaluated):
     """eval.json: every suite with the three policies, tracking summarised by split, numbers a strict parser
     accepts, the settings used (no randomisation, no noise)."""
-    out, _ = evaluated
+    out, result = evaluated
     data = strict_json(out / "eval.json")
     assert data["step"] == 512 and data["checkpoint"].endswith("step_000000000512")
+    walls = dict(re.findall(r"(tracking|goal|reward) suite: ([0-9.]+) s wall", result.output))
+    assert set(walls) == {"tracking", "goal", "reward"} and all(float(v) > 0 for v in walls.values())
     assert data["settings"]["domain_rand"] is False and data["settings"]["noise"] is False
     assert data["settings"]["max_segments"] == 3
     policies = {"trained", "untrained", "default_pose"}
