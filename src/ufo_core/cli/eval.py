@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
@@ -108,30 +110,29 @@ def evaluate(
     results: dict = {"run": str(run), "checkpoint": str(trained.checkpoint), "step": trained.step,
                      "settings": settings.model_dump(mode="json")}
     fps = trained.cfg.env.control_hz
-    started = time.monotonic()
     if "tracking" in suites:
-        result, recording = evaluator.tracking(split)
-        results["tracking"] = [result]
-        for name, p in result["policies"].items():
-            s = p["summary"]
-            console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
-                          f"{s['falls']}/{s['clips']} falls ({p['seconds']:.1f} s)")
-        _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
-        started = _suite_done("tracking", started)
+        with _wall_time("tracking"):
+            result, recording = evaluator.tracking(split)
+            results["tracking"] = [result]
+            for name, p in result["policies"].items():
+                s = p["summary"]
+                console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
+                              f"{s['falls']}/{s['clips']} falls ({p['seconds']:.1f} s)")
+            _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
     if "goal" in suites:
-        results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out, own_data=data is None))
-        for name, p in results["goal"]["policies"].items():
-            s = p["summary"]
-            console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
-                          f"{s['reached']}/{s['goals']} reached ({p['seconds']:.1f} s)")
-        started = _suite_done("goal", started)
+        with _wall_time("goal"):
+            results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out, own_data=data is None))
+            for name, p in results["goal"]["policies"].items():
+                s = p["summary"]
+                console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
+                              f"{s['reached']}/{s['goals']} reached ({p['seconds']:.1f} s)")
     if "reward" in suites:
-        results["reward"], _ = evaluator.reward()
-        for name, p in results["reward"].get("policies", {}).items():
-            console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f} ({p['seconds']:.1f} s)")
-        if "skipped" in results["reward"]:
-            console.print(f"[yellow]reward suite skipped: {results['reward']['skipped']}[/]")
-        _suite_done("reward", started)
+        with _wall_time("reward"):
+            results["reward"], _ = evaluator.reward()
+            for name, p in results["reward"].get("policies", {}).items():
+                console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f} ({p['seconds']:.1f} s)")
+            if "skipped" in results["reward"]:
+                console.print(f"[yellow]reward suite skipped: {results['reward']['skipped']}[/]")
     header = {"run": str(run), "algorithm": trained.cfg.algo, "robot": trained.cfg.robot,
               "checkpoint": f"{trained.checkpoint.name} ({trained.step:,} env steps)",
               "device": str(trained.device), "domain randomisation": str(domain_rand),
@@ -202,12 +203,13 @@ def prompt(
     console.print(f"{given[0]} {reward or goal or motion}: {summary} → {out}")
 
 
-def _suite_done(suite: str, started: float) -> float:
-    """Print a suite's wall time (rollouts of every policy, metrics, videos): what a GPU lease must budget for
-    (the per-policy figures above count the rollouts only). Returns the time it printed."""
-    now = time.monotonic()
-    console.print(f"[dim]{suite} suite: {now - started:.1f} s wall[/]")
-    return now
+@contextmanager
+def _wall_time(suite: str) -> Iterator[None]:
+    """Print a suite's wall time (rollouts of every policy, metrics, videos) when it completes: what a GPU
+    lease must budget for (the per-policy figures count the rollouts only)."""
+    started = time.monotonic()
+    yield
+    console.print(f"[dim]{suite} suite: {time.monotonic() - started:.1f} s wall[/]")
 
 
 def _videos(robot, recording, out: Path, **kwargs) -> None:
