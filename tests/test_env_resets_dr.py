@@ -14,12 +14,15 @@ import mujoco
 import numpy as np
 import pytest
 import torch
+from ufo_robots.g1 import g1_spec
 
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.motion.cache import MotionCache
 from ufo_core.motion.library import MotionLibrary
 from ufo_core.motion.manifest import DatasetEntry, Manifest
+from ufo_core.robot.model import RobotModel
+from ufo_core.sim.model_builder import build_sim_model
 
 MOTIONS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "motions"
 LAFAN = MOTIONS / "lafan1_g1"
@@ -377,13 +380,30 @@ def test_seeded_rollout_is_reproducible_and_seed_dependent(robot, sim, synthetic
 
 
 def test_zero_action_stays_up_for_half_a_second(robot, sim):
-    # Zero action does not stand for long on this G1 (the ankle PD, 2 x 28.5 N·m/rad, is far below
-    # m·g·h ≈ 230 N·m/rad): the root drops below 0.6 m after about 1 s. The first 0.5 s must hold.
+    # Zero action does not stand for long with the spec's gains (the armature rule at 10 Hz, the reference's):
+    # the arms sag under gravity (shoulder pitch 14 N·m/rad: about 0.15 rad), the centre of mass moves past the
+    # toes and the ankles (2 x 28.5 N·m/rad, far below m·g·h ≈ 230) cannot pull it back. The root drops below
+    # 0.6 m after about 1 s. The first 0.5 s must hold.
     env = HumanoidEnv(robot, config(1), sim=sim)
     env.reset()
     for _ in range(25):
         env.step(zeros(1))
         assert env.backend.state().qpos[0, 2] > 0.6
+
+
+def test_zero_action_stands_for_two_seconds_with_stiffer_pd():
+    # The same PD law, environment and contacts hold the default pose for 2 s once the gains are high enough:
+    # at 55 Hz (Kp 30x the spec's) the robot stands still, at 10x it still falls. So the fall above is the
+    # reference's gains, not the PD path; this test fails if actuators, targets or signs are wrong.
+    spec = g1_spec()
+    stiff = RobotModel.load(spec.model_copy(update={"pd": spec.pd.model_copy(update={"natural_freq_hz": 55.0})}))
+    env = HumanoidEnv(stiff, config(1), sim=build_sim_model(stiff))
+    env.reset()
+    for _ in range(100):  # 2 s
+        env.step(zeros(1))
+        qpos = env.backend.state().qpos[0]
+        assert qpos[2] > 0.75
+        assert float((qpos[env.qpos_addr] - env.default_pos).abs().max()) < 0.05
 
 
 def without_gravity(sim, *, contacts: bool):
