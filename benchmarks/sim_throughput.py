@@ -340,12 +340,17 @@ def main() -> None:
     for style in args.colliders:
         robot, sim = load_g1(style)
         models[style] = geom_type_counts(sim.model)
-        style_rows = [raw_warp(robot, sim, w, args.steps, device) for w in args.worlds]
-        style_rows += [through_backend("MujocoWarpBackend", lambda w=w, s=sim: MujocoWarpBackend(s, w, device=device),
-                                       robot, sim, w, args.steps, device) for w in args.worlds]
-        style_rows += [through_backend(f"MujocoCpuBackend ({args.cpu_threads} threads)",
-                                       lambda w=w, s=sim: MujocoCpuBackend(s, w, threads=args.cpu_threads),
-                                       robot, sim, w, args.cpu_steps, "cpu") for w in args.cpu_worlds]
+        runs = [functools.partial(raw_warp, robot, sim, w, args.steps, device) for w in args.worlds]
+        runs += [functools.partial(through_backend, "MujocoWarpBackend",
+                                   lambda w=w, s=sim: MujocoWarpBackend(s, w, device=device), robot, sim, w, args.steps,
+                                   device) for w in args.worlds]
+        runs += [functools.partial(through_backend, f"MujocoCpuBackend ({args.cpu_threads} threads)",
+                                   lambda w=w, s=sim: MujocoCpuBackend(s, w, threads=args.cpu_threads),
+                                   robot, sim, w, args.cpu_steps, "cpu") for w in args.cpu_worlds]
+        style_rows = []
+        for run in runs:  # each row printed as it lands, so a run cut short by a time limit still reports
+            style_rows.append(run())
+            print(f"{style}: {style_rows[-1]}", flush=True)
         rows += [{"colliders": style, **r} for r in style_rows]
         if args.parity_states:
             checks[style] = parity(robot, sim, args.parity_states, device, args.clip, rollout)
