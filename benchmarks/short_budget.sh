@@ -6,6 +6,7 @@
 # Extra --set options go to training after the script's own (e.g. --set train.buffer_size=200000 on a small host).
 # STAGE=train or STAGE=eval runs one half, so that a budget near a call's 10-minute limit trains in one call and
 # is evaluated in the next on the same warm machine (the run stays in /tmp/ufo-short-ALGO); default: both.
+# SUITE=tracking (or goal, reward) evaluates one suite only, for a lease too short for all three; default: all.
 # Networks: the paper's widths at depth 2 (2048 → 1024 wide, 6 → 2 deep), so that a few minutes hold thousands of
 # updates; schedules are each algorithm's paper preset. TeCH's TE-only phase is cut to 20k transitions and its
 # learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
@@ -37,5 +38,5 @@ if [ "$stage" != eval ]; then
 fi
 [ "$stage" = train ] && exit 0
 [ -d "$run" ] || { echo "no trained run in $run: run STAGE=train first (on this machine)" >&2; exit 2; }
-python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --videos 2 --backend mujoco
+python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --suite "${SUITE:-all}" --videos 2 --backend mujoco
 tar -czf "$out/${algo}_eval.tar.gz" -C "$out" "${algo}_eval" && rm -rf "${out:?}/${algo}_eval"
