@@ -86,7 +86,9 @@ def main() -> None:
     rows = []
     for style in args.colliders:
         sim = build_sim_model(robot, colliders=style)
-        rows += [measure(robot, library, sim, args.backend, w, args.steps, style, args.threads) for w in args.worlds]
+        for w in args.worlds:  # each row printed as it lands, so a run cut short by a time limit still reports
+            rows.append(measure(robot, library, sim, args.backend, w, args.steps, style, args.threads))
+            print(rows[-1], flush=True)
     print(f"device: {device}; {simulator_line()}")
     print("| colliders | worlds | backend | env steps/s | raw physics steps/s | env / (raw / decimation) |")
     print("|---|---|---|---|---|---|")
