@@ -148,7 +148,7 @@ def test_second_import_is_a_cache_hit(tmp_path, robot):
     entry = cache.path(key)
     before = _snapshot(cache.root)
     assert list(before) == [entry]
-    assert not [p for p in cache.root.rglob("*.tmp")]
+    assert not [p for p in cache.root.rglob(".*.partial*")]
 
     digest2, key2, second = _import(src, robot, cache)
     assert (digest2, key2) == (digest, key)

@@ -147,7 +147,7 @@ def test_manifest_yaml_round_trip(tmp_path):
     path = manifest.write(tmp_path / "sub" / "manifest.yaml")
     raw = yaml.safe_load(path.read_text())
     assert raw["format"] == "manifest" and raw["format_version"] == 1 and raw["ufo_version"] == __version__
-    assert not list(path.parent.glob(".*.tmp"))
+    assert not list(path.parent.glob(".*.partial*"))
     again, base = Manifest.read(path)
     assert again == manifest
     assert base == path.parent.resolve()

@@ -13,6 +13,7 @@ from typing import Any, TypeVar
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from ufo_core.atomic import atomic_output
 from ufo_core.errors import ConfigError
 
 M = TypeVar("M", bound="StrictModel")
@@ -61,7 +62,5 @@ def config_error_from(exc: ValidationError, source: str | Path | None) -> Config
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    with atomic_output(path) as tmp:
+        tmp.write_text(text)

@@ -11,7 +11,6 @@ protobuf's 2 GB limit), written under a temporary name and renamed when complete
 
 from __future__ import annotations
 
-import os
 import warnings
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 
 from ufo_core import __version__
+from ufo_core.atomic import atomic_output
 from ufo_core.deploy.contract import (
     CONTRACT_FILE,
     FORMAT,
@@ -99,9 +99,8 @@ def _network(file: str, module: ExportModule) -> Network:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def _write_onnx(module: ExportModule, path: Path, contract_json: str, role: str, opset: int) -> None:
@@ -114,22 +113,22 @@ def _write_onnx(module: ExportModule, path: Path, contract_json: str, role: str,
             from None
     names, output = list(module.inputs), module.output[0]
     example = tuple(torch.zeros(2, dim) for dim in module.inputs.values())
-    tmp = path.with_name(f".{path.name}.partial")
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", "You are using the legacy TorchScript-based ONNX export", DeprecationWarning)
-        warnings.filterwarnings("ignore", "The feature will be removed", DeprecationWarning)
-        # √z_dim of the sphere projection is traced as a constant, which is right: z_dim is fixed
-        warnings.filterwarnings("ignore", "Converting a tensor to a Python float", torch.jit.TracerWarning,
-                                "ufo_core.nn.layers")
-        torch.onnx.export(module, example, str(tmp), input_names=names, output_names=[output], opset_version=opset,
-                          dynamic_axes={n: {0: "batch"} for n in [*names, output]}, do_constant_folding=True,
-                          dynamo=False)
-    model = onnx.load(str(tmp))
-    model.doc_string = f"ufo {role} network; its deploy contract is in metadata_props['{METADATA_KEY}']"
-    onnx.helper.set_model_props(model, {METADATA_KEY: contract_json, "ufo_network": role})
-    onnx.checker.check_model(model)
-    onnx.save(model, str(tmp))
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "You are using the legacy TorchScript-based ONNX export",
+                                    DeprecationWarning)
+            warnings.filterwarnings("ignore", "The feature will be removed", DeprecationWarning)
+            # √z_dim of the sphere projection is traced as a constant, which is right: z_dim is fixed
+            warnings.filterwarnings("ignore", "Converting a tensor to a Python float", torch.jit.TracerWarning,
+                                    "ufo_core.nn.layers")
+            torch.onnx.export(module, example, str(tmp), input_names=names, output_names=[output],
+                              opset_version=opset, dynamic_axes={n: {0: "batch"} for n in [*names, output]},
+                              do_constant_folding=True, dynamo=False)
+        model = onnx.load(str(tmp))
+        model.doc_string = f"ufo {role} network; its deploy contract is in metadata_props['{METADATA_KEY}']"
+        onnx.helper.set_model_props(model, {METADATA_KEY: contract_json, "ufo_network": role})
+        onnx.checker.check_model(model)
+        onnx.save(model, str(tmp))
 
 
 def _write_weights(modules: dict[str, ExportModule], path: Path, contract_json: str) -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ufo_core import formats
+from ufo_core.atomic import atomic_output
 from ufo_core.motion.clip import MotionClip
 from ufo_core.motion.kinematics import BodyTrajectory
 from ufo_core.motion.validate import ClipReport
@@ -84,7 +85,6 @@ class MotionCache:
 
     def store(self, key: str, clips: list[ImportedClip], source: Path) -> Path:
         path = self.path(key)
-        path.parent.mkdir(parents=True, exist_ok=True)
         header = {**formats.stamp("motion-cache"),
                   "clips": [{"name_suffix": c.clip.name.removeprefix(source.stem), "fps": c.clip.fps,
                              "synthetic": c.clip.synthetic, "report": asdict(c.report)} for c in clips]}
@@ -95,11 +95,6 @@ class MotionCache:
                            f"{i}/body_pos": c.bodies.pos.astype(np.float32),  # float32: half the size
                            f"{i}/body_quat": c.bodies.quat.astype(np.float32),
                            f"{i}/foot_z": c.bodies.foot_z})
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            with tmp.open("wb") as fh:
-                np.savez(fh, **arrays)
-            tmp.replace(path)
-        finally:
-            tmp.unlink(missing_ok=True)
+        with atomic_output(path) as tmp, tmp.open("wb") as fh:
+            np.savez(fh, **arrays)
         return path

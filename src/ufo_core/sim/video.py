@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ufo_core.atomic import atomic_output
 from ufo_core.errors import UfoError
 
 if TYPE_CHECKING:  # importing the robot model imports mujoco, which must wait for choose_gl()
@@ -72,10 +73,9 @@ def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Pat
         raise VideoError(f"no offscreen OpenGL platform for {out.name} (MUJOCO_GL="
                          f"{os.environ.get('MUJOCO_GL', 'unset')}: {type(e).__name__}: {e}); set MUJOCO_GL to egl "
                          "(NVIDIA) or osmesa (apt-get install libosmesa6)") from e
-    partial = out.with_name(f"{out.stem}.partial{out.suffix}")  # a failed render leaves no half-written video
     try:
-        with imageio.get_writer(partial, format="FFMPEG", fps=fps, codec="libx264", quality=7,
-                                macro_block_size=8) as writer:
+        with atomic_output(out) as partial, imageio.get_writer(partial, format="FFMPEG", fps=fps, codec="libx264",
+                                                               quality=7, macro_block_size=8) as writer:
             for t in range(panels[0].shape[0]):
                 images = []
                 for panel in panels:
@@ -84,8 +84,6 @@ def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Pat
                     renderer.update_scene(data, camera)
                     images.append(renderer.render())
                 writer.append_data(np.concatenate(images, axis=1))
-        partial.replace(out)
     finally:
         renderer.close()  # one left to interpreter shutdown prints a ctypes error
-        partial.unlink(missing_ok=True)
     return out

@@ -13,6 +13,8 @@ import math
 import warnings
 from pathlib import Path
 
+from ufo_core.atomic import atomic_output
+
 STEP = "env_steps"
 
 
@@ -74,12 +76,10 @@ class RunLog:
         return list(keys)
 
     def _rewrite(self) -> None:
-        tmp = self.path.with_name(".metrics.csv.tmp")
-        with tmp.open("w", newline="") as f:
+        with atomic_output(self.path) as tmp, tmp.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self._header())
             writer.writeheader()
             writer.writerows(self.rows)
-        tmp.replace(self.path)
 
 
 def read_metrics(path: Path) -> list[dict[str, float]]:
