@@ -24,7 +24,7 @@ Collider styles (`shapes`). `"fitted"` (the default) stops there. `"capsules"` g
 cylinder of a robot body (fitted or the MJCF's own) into capsules and spheres, because MuJoCo-Warp collides
 box and cylinder pairs through its general convex (CCD) path while sphere and capsule pairs (with each other
 and with the floor plane) have closed-form colliders (the reference's capsule-only G1 ran at 3.26 M physics
-steps/s on an H100, our fitted G1 at 2.16 M on an H200; this style's own GPU rate is still to be measured). The
+steps/s on an H100; on one H200 our G1 ran at 2.16 M fitted and 2.34 M with this style, docs/benchmarks.md). The
 new shapes are derived from the box (a cylinder of radius R and half-height h counts as the box R, R, h of
 its frame), not refitted to the mesh, so both styles share one frame and one set of extents. With the box's
 half sizes sorted a ≥ b ≥ c:
