@@ -70,6 +70,22 @@ def test_one_control_step_matches_cpu(g1, pair, kind):
     pair[1].check()
 
 
+@pytest.mark.parametrize("kind", ["standing", "contact"])
+def test_contact_forces_after_one_control_step_match_cpu(g1, pair, kind):
+    # The warp backend evaluates the contact sensors in the last substep only (the CPU backend in every one):
+    # both must report the forces of that last substep. Measured: within 4e-3 N of each other, feet ~200 N.
+    robot, sim = g1
+    qpos, qvel = bench.states(kind, robot, sim, WORLDS)
+    target = bench.pd_targets(robot, 1, WORLDS, 0.1)[0]
+    for backend in pair:
+        backend.set_state(torch.arange(WORLDS), qpos, qvel)
+        backend.step(target, bench.SUBSTEPS)
+    cpu, gpu = (b.state().contact_force for b in pair)
+    feet = [sim.sensor_bodies.index(f"{side}_ankle_roll_link") for side in ("left", "right")]
+    assert (cpu[:, feet, 2].sum(1) > 50.0).sum() >= WORLDS // 2  # feet on the floor: forces worth comparing
+    torch.testing.assert_close(gpu, cpu, atol=0.05, rtol=1e-3)
+
+
 def test_standing_rollout_matches_cpu(g1, pair):
     robot, sim = g1
     qpos, qvel = bench.states("standing", robot, sim, WORLDS)

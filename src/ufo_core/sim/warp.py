@@ -2,7 +2,8 @@
 
 It mirrors `MujocoCpuBackend` on the same SimModel: `step` holds the PD targets for `substeps` physics steps
 and then recomputes kinematics and velocities at the new state (C MuJoCo's mjSTAGE_VEL), so that `state()`
-has positions and velocities at one instant, while actuator and contact forces describe the last substep.
+has positions and velocities at one instant, while actuator and contact forces describe the last substep
+(the only one whose sensors are evaluated).
 
 Speed comes from three things: the state stays on the device and `state()` hands out zero-copy torch views
 of warp's arrays; on CUDA each call's kernels (all substeps and the velocity stage) are captured once in a
@@ -220,8 +221,17 @@ class MujocoWarpBackend:
         mjw.com_vel(self._m, self._d)
 
     def _substeps(self, n: int) -> None:
-        for _ in range(n):
-            mjw.step(self._m, self._d)
+        """n physics steps, with the sensors evaluated in the last one only: nothing reads them in between,
+        and mjwarp's contact sensors match every sensor against the whole contact pool of all worlds, which
+        is real work at thousands of worlds. The flag is read when kernels are launched (and captured)."""
+        flags = self._m.opt.disableflags
+        self._m.opt.disableflags = flags | int(mjw.DisableBit.SENSOR)
+        try:
+            for _ in range(n - 1):
+                mjw.step(self._m, self._d)
+        finally:
+            self._m.opt.disableflags = flags
+        mjw.step(self._m, self._d)
         self._velocity_stage()
 
     def _run(self, key: str, stage: Callable[[], None]) -> None:
