@@ -8,7 +8,14 @@ fi
 export PYTHONPATH=$PWD/src:$PWD/plugins/ufo_robots/src:$PWD/plugins/ufo_fb/src:$PWD/plugins/ufo_tech/src:/tmp/site:/tmp/site2
 export UFO_G1_MJCF=$PWD/.gpu-model/g1/g1_simplified.xml
 [ -f "$UFO_G1_MJCF" ] || export UFO_G1_MJCF=/tmp/ufo-gpu/model/g1/g1_simplified.xml
-export WARP_CACHE_PATH=/tmp/warpcache MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
+export WARP_CACHE_PATH=/tmp/warpcache
+# EGL only once the lite payload's GL loader is installed: with MUJOCO_GL=egl and no libEGL, `import mujoco`
+# itself fails (PyOpenGL finds no platform), which stops a warp-only run that never renders.
+if ldconfig -p 2>/dev/null | grep -q 'libEGL\.so\.1'; then
+  export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl
+else
+  unset MUJOCO_GL PYOPENGL_PLATFORM
+fi
 vendor=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json  # the driver's EGL, for the carried loader
 [ -f "$vendor" ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$vendor
 export LAFAN=/tmp/ufo-gpu/lafan1_g1

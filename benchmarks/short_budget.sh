@@ -12,7 +12,9 @@
 # learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
 # The learner takes the fast path (CUDA graphs, bfloat16 hidden layers; benchmarks/train_throughput.py checks its
 # numerics) and the worlds run on MuJoCo's CPU backend (all cores), which spares the budget warp's first-call
-# compilation; evaluation runs there too.
+# compilation; evaluation runs there too. BACKEND=mujoco-warp trains on the GPU simulator instead (CPU stepping
+# caps FB's paper schedule at about 4k env steps/s, the learner alone allows more); worth it only once warp's
+# kernels are in WARP_CACHE_PATH, e.g. after benchmarks/sim_throughput.py on the same warm machine.
 set -euo pipefail
 algo=$1 seconds=$2 out=$3
 shift 3
@@ -34,7 +36,7 @@ if [ "$stage" != eval ]; then
   rm -rf "$run"
   python3 benchmarks/train_run.py --algo "$algo" --preset paper --lafan "$LAFAN" --test-data "$G1_MOVES" \
     --env-steps 102400000 --seconds "$seconds" --run-dir "$run" --out "$out/${algo}_train.json" \
-    --set train.tensorboard=false --set env.backend=mujoco --set train.precision=bfloat16 "${nets[@]}" "$@" | tail -n 30
+    --set train.tensorboard=false --set env.backend="${BACKEND:-mujoco}" --set train.precision=bfloat16 "${nets[@]}" "$@" | tail -n 30
 fi
 [ "$stage" = train ] && exit 0
 [ -d "$run" ] || { echo "no trained run in $run: run STAGE=train first (on this machine)" >&2; exit 2; }
