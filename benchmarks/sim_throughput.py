@@ -18,6 +18,7 @@ Usage (a GPU machine without network; repo installed with `pip install --no-deps
   python benchmarks/sim_throughput.py --out sim.json [--clip ../shared/data/motions/lafan1_g1/walk1_subject1.csv]
   python benchmarks/sim_throughput.py --colliders fitted capsules --out sim.json   # both styles, one run
   python benchmarks/sim_throughput.py --quick --out quick.json     # tiny sizes; also on warp's CPU device
+  python benchmarks/sim_throughput.py --colliders capsules --raw-variants no-sensors condim1-off-feet --parity-states 0
   python benchmarks/sim_throughput.py --worlds --parity-states 0 --cpu-worlds 64 256   # CPU backend only
 Without the Menagerie package, point UFO_G1_MJCF at the stripped model that `ufo robot simplify g1` writes
 (it compiles to the same training model).
@@ -26,6 +27,7 @@ Without the Menagerie package, point UFO_G1_MJCF at the stripped model that `ufo
 from __future__ import annotations
 
 import argparse
+import copy
 import functools
 import json
 import math
@@ -44,7 +46,7 @@ from ufo_core.robot.model import RobotModel
 from ufo_core.robot.simplify import geom_type_counts
 from ufo_core.sim.backend import SimBackend
 from ufo_core.sim.cpu import MujocoCpuBackend
-from ufo_core.sim.model_builder import SimModel, build_sim_model
+from ufo_core.sim.model_builder import SimModel, build_sim_model, foot_bodies
 from ufo_core.sim.warp import MujocoWarpBackend, cuda_available
 from ufo_core.versions import simulator_line
 
@@ -245,9 +247,32 @@ def _rate(name: str, worlds: int, steps: int, first_s: float, seconds: float) ->
             "physics_steps_per_s": worlds * steps * SUBSTEPS / seconds}
 
 
-def raw_warp(robot: RobotModel, sim: SimModel, worlds: int, steps: int, device: str) -> dict:
-    """(a): mjw.step ×4 in one CUDA graph (direct calls on warp's CPU device, which has no graphs)."""
+def _no_sensors(robot: RobotModel, mjm: mujoco.MjModel) -> None:
+    mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+
+
+def _condim1_off_feet(robot: RobotModel, mjm: mujoco.MjModel) -> None:
+    """The reference G1's contact dimensions: frictionless (condim 1) everywhere but on the feet."""
+    feet = {mujoco.mj_name2id(mjm, mujoco.mjtObj.mjOBJ_BODY, name) for name in foot_bodies(robot)}
+    robot_geoms = mjm.geom_bodyid > 0
+    mjm.geom_condim[robot_geoms & ~np.isin(mjm.geom_bodyid, list(feet))] = 1
+
+
+#: Edits of the training model for the raw path only (`--raw-variants`), to locate what the raw rate costs:
+#: the contact sensors (which `MujocoWarpBackend` evaluates in the last substep only) and the contact
+#: dimension of non-foot contacts. They change what is simulated, so they are diagnostics, not settings.
+RAW_VARIANTS: dict[str, Callable[[RobotModel, mujoco.MjModel], None]] = {
+    "no-sensors": _no_sensors, "condim1-off-feet": _condim1_off_feet}
+
+
+def raw_warp(robot: RobotModel, sim: SimModel, worlds: int, steps: int, device: str,
+             variant: str | None = None) -> dict:
+    """(a): mjw.step ×4 in one CUDA graph (direct calls on warp's CPU device, which has no graphs), on the
+    training model or one of its RAW_VARIANTS."""
     mjm = sim.model
+    if variant is not None:
+        mjm = copy.deepcopy(mjm)
+        RAW_VARIANTS[variant](robot, mjm)
     t0 = time.perf_counter()
     with wp.ScopedDevice(device):
         m = mjw.put_model(mjm)
@@ -281,7 +306,7 @@ def raw_warp(robot: RobotModel, sim: SimModel, worlds: int, steps: int, device: 
         _sync(device)
         seconds = time.perf_counter() - t0
     name = "raw mjwarp (CUDA graph)" if wp.get_device(device).is_cuda else "raw mjwarp (no graph on CPU)"
-    return _rate(name, worlds, steps, first, seconds)
+    return _rate(f"{name}, {variant}" if variant else name, worlds, steps, first, seconds)
 
 
 def through_backend(name: str, make: Callable[[], SimBackend], robot: RobotModel, sim: SimModel, worlds: int,
@@ -323,6 +348,8 @@ def main() -> None:
     parser.add_argument("--cpu-worlds", type=int, nargs="*", default=[64, 256])
     parser.add_argument("--colliders", nargs="+", choices=["fitted", "capsules"], default=["fitted"],
                         help="collider styles of the training model, each measured in turn (EnvConfig.colliders)")
+    parser.add_argument("--raw-variants", nargs="*", choices=sorted(RAW_VARIANTS), default=[],
+                        help="also time the raw path on these edits of the model (diagnostics, RAW_VARIANTS)")
     parser.add_argument("--cpu-threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=200, help="timed control steps per GPU measurement")
     parser.add_argument("--cpu-steps", type=int, default=50, help="timed control steps per CPU measurement")
@@ -340,7 +367,8 @@ def main() -> None:
     for style in args.colliders:
         robot, sim = load_g1(style)
         models[style] = geom_type_counts(sim.model)
-        runs = [functools.partial(raw_warp, robot, sim, w, args.steps, device) for w in args.worlds]
+        runs = [functools.partial(raw_warp, robot, sim, w, args.steps, device, v)
+                for v in (None, *args.raw_variants) for w in args.worlds]
         runs += [functools.partial(through_backend, "MujocoWarpBackend",
                                    lambda w=w, s=sim: MujocoWarpBackend(s, w, device=device), robot, sim, w, args.steps,
                                    device) for w in args.worlds]
