@@ -12,7 +12,7 @@
 # learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
 # The learner takes the fast path (CUDA graphs, bfloat16 hidden layers; benchmarks/train_throughput.py checks its
 # numerics) and the worlds run on MuJoCo's CPU backend (all cores), which spares the budget warp's first-call
-# compilation; evaluation runs there too. BACKEND=mujoco-warp trains on the GPU simulator instead (CPU stepping
+# compilation; evaluation runs there too. BACKEND=mujoco-warp trains and evaluates on the GPU simulator instead (CPU stepping
 # caps FB's paper schedule at about 4k env steps/s, the learner alone allows more); worth it only once warp's
 # kernels are in WARP_CACHE_PATH, e.g. after benchmarks/sim_throughput.py on the same warm machine.
 set -euo pipefail
@@ -40,5 +40,5 @@ if [ "$stage" != eval ]; then
 fi
 [ "$stage" = train ] && exit 0
 [ -d "$run" ] || { echo "no trained run in $run: run STAGE=train first (on this machine)" >&2; exit 2; }
-python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --suite "${SUITE:-all}" --videos 2 --backend mujoco
+python3 -m ufo_core eval "$run" --out "$out/${algo}_eval" --suite "${SUITE:-all}" --videos 2 --backend "${BACKEND:-mujoco}"
 tar -czf "$out/${algo}_eval.tar.gz" -C "$out" "${algo}_eval" && rm -rf "${out:?}/${algo}_eval"
