@@ -12,9 +12,9 @@
 # learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
 # The learner takes the fast path (CUDA graphs, bfloat16 hidden layers; benchmarks/train_throughput.py checks its
 # numerics) and the worlds run on MuJoCo's CPU backend (all cores), which spares the budget warp's first-call
-# compilation; evaluation runs there too. BACKEND=mujoco-warp trains and evaluates on the GPU simulator instead (CPU stepping
-# caps FB's paper schedule at about 4k env steps/s, the learner alone allows more); worth it only once warp's
-# kernels are in WARP_CACHE_PATH, e.g. after benchmarks/sim_throughput.py on the same warm machine.
+# compilation; evaluation runs there too. BACKEND=mujoco-warp trains and evaluates on the GPU simulator instead
+# (CPU stepping caps FB's paper schedule at about 4k env steps/s, the learner alone allows more); worth it only
+# once warp's kernels are in WARP_CACHE_PATH, e.g. after benchmarks/sim_throughput.py on the same warm machine.
 set -euo pipefail
 algo=$1 seconds=$2 out=$3
 shift 3
