@@ -397,13 +397,9 @@ def test_zero_action_stands_for_two_seconds_with_stiffer_pd():
     # reference's gains, not the PD path; this test fails if actuators, targets or signs are wrong.
     spec = g1_spec()
     stiff = RobotModel.load(spec.model_copy(update={"pd": spec.pd.model_copy(update={"natural_freq_hz": 55.0})}))
-    env = HumanoidEnv(stiff, config(1), sim=build_sim_model(stiff))
-    env.reset()
-    for _ in range(100):  # 2 s
-        env.step(zeros(1))
-        qpos = env.backend.state().qpos[0]
-        assert qpos[2] > 0.75
-        assert float((qpos[env.qpos_addr] - env.default_pos).abs().max()) < 0.05
+    worst, lowest = hold_error(stiff, build_sim_model(stiff))
+    assert lowest > 0.75
+    assert worst < 0.05
 
 
 def without_gravity(sim, *, contacts: bool):
@@ -414,20 +410,22 @@ def without_gravity(sim, *, contacts: bool):
     return dataclasses.replace(sim, model=model)
 
 
-def hold_error(robot, sim) -> float:
+def hold_error(robot, sim) -> tuple[float, float]:
+    """Over 2 s of zero action from the default pose: (largest joint error from it, lowest root height)."""
     env = HumanoidEnv(robot, config(1), sim=sim)
     env.reset()
-    worst = 0.0
+    worst, lowest = 0.0, float("inf")
     for _ in range(100):  # 2 s
         env.step(zeros(1))
-        q = env.backend.state().qpos[0, env.qpos_addr]
-        worst = max(worst, float((q - env.default_pos).abs().max()))
-    return worst
+        qpos = env.backend.state().qpos[0]
+        worst = max(worst, float((qpos[env.qpos_addr] - env.default_pos).abs().max()))
+        lowest = min(lowest, float(qpos[2]))
+    return worst, lowest
 
 
 def test_pd_holds_default_pose_without_gravity_or_contacts(robot, sim):
-    assert hold_error(robot, without_gravity(sim, contacts=False)) < 1e-3
+    assert hold_error(robot, without_gravity(sim, contacts=False))[0] < 1e-3
 
 
 def test_pd_holds_default_pose_without_gravity(robot, sim):
-    assert hold_error(robot, without_gravity(sim, contacts=True)) < 1e-3
+    assert hold_error(robot, without_gravity(sim, contacts=True))[0] < 1e-3
