@@ -258,21 +258,43 @@ def _condim1_off_feet(robot: RobotModel, mjm: mujoco.MjModel) -> None:
     mjm.geom_condim[robot_geoms & ~np.isin(mjm.geom_bodyid, list(feet))] = 1
 
 
+def _solver_10_20(robot: RobotModel, mjm: mujoco.MjModel) -> None:
+    """The solver caps of MuJoCo-Warp's own G1 benchmark and mjlab's velocity task (the reference's: 100 / 50)."""
+    mjm.opt.iterations, mjm.opt.ls_iterations = 10, 20
+
+
+def _sparse_jacobian(robot: RobotModel, mjm: mujoco.MjModel) -> None:
+    """Sparse constraint Jacobian, as MuJoCo-Warp's own G1 benchmark uses (auto picks dense below nv 60)."""
+    mjm.opt.jacobian = mujoco.mjtJacobian.mjJAC_SPARSE
+
+
 #: Edits of the training model for the raw path only (`--raw-variants`), to locate what the raw rate costs:
 #: the contact sensors (which `MujocoWarpBackend` evaluates in the last substep only) and the contact
-#: dimension of non-foot contacts. They change what is simulated, so they are diagnostics, not settings.
+#: dimension of non-foot contacts, the solver caps, the Jacobian format. They change what is simulated (or how),
+#: so they are diagnostics, not settings. `a+b` on the command line applies several in turn.
 RAW_VARIANTS: dict[str, Callable[[RobotModel, mujoco.MjModel], None]] = {
-    "no-sensors": _no_sensors, "condim1-off-feet": _condim1_off_feet}
+    "no-sensors": _no_sensors, "condim1-off-feet": _condim1_off_feet, "solver-10-20": _solver_10_20,
+    "sparse-jacobian": _sparse_jacobian}
+
+
+def raw_variant(text: str) -> str:
+    """argparse type of --raw-variants: one RAW_VARIANTS name or several joined by '+'."""
+    unknown = [name for name in text.split("+") if name not in RAW_VARIANTS]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown raw variant {', '.join(unknown)}; choose from "
+                                         f"{', '.join(sorted(RAW_VARIANTS))}, joined by '+' to combine")
+    return text
 
 
 def raw_warp(robot: RobotModel, sim: SimModel, worlds: int, steps: int, device: str,
-             variant: str | None = None) -> dict:
+             variant: str | None = None, profile: Path | None = None) -> dict:
     """(a): mjw.step ×4 in one CUDA graph (direct calls on warp's CPU device, which has no graphs), on the
-    training model or one of its RAW_VARIANTS."""
+    training model or on RAW_VARIANTS edits of it; with `profile`, also a kernel profile (profile_kernels)."""
     mjm = sim.model
     if variant is not None:
         mjm = copy.deepcopy(mjm)
-        RAW_VARIANTS[variant](robot, mjm)
+        for name in variant.split("+"):
+            RAW_VARIANTS[name](robot, mjm)
     t0 = time.perf_counter()
     with wp.ScopedDevice(device):
         m = mjw.put_model(mjm)
@@ -305,8 +327,26 @@ def raw_warp(robot: RobotModel, sim: SimModel, worlds: int, steps: int, device: 
             run()
         _sync(device)
         seconds = time.perf_counter() - t0
+        niter = d.solver_niter.numpy()  # Newton iterations of each world's last substep
+        if profile is not None:
+            profile_kernels(control_step, profile, f"raw mjwarp, {variant or 'training model'}, {worlds} worlds")
     name = "raw mjwarp (CUDA graph)" if wp.get_device(device).is_cuda else "raw mjwarp (no graph on CPU)"
-    return _rate(f"{name}, {variant}" if variant else name, worlds, steps, first, seconds)
+    return {**_rate(f"{name}, {variant}" if variant else name, worlds, steps, first, seconds),
+            "solver_niter_mean": float(niter.mean()), "solver_niter_max": int(niter.max())}
+
+
+def profile_kernels(control_step: Callable[[], None], path: Path, title: str, steps: int = 20) -> None:
+    """Appends the GPU kernels of `steps` eager control steps, by total device time, to `path`: where a raw
+    step's time goes (collision, solver iterations, sensors). Eager launches, so the profiler sees each kernel."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CUDA]) as prof:
+        for _ in range(steps):
+            control_step()
+        wp.synchronize()
+    table = prof.key_averages().table(sort_by="cuda_time_total", row_limit=40, max_name_column_width=70)
+    with path.open("a") as f:
+        f.write(f"## {title}: {steps} control steps\n{table}\n")
 
 
 def through_backend(name: str, make: Callable[[], SimBackend], robot: RobotModel, sim: SimModel, worlds: int,
@@ -348,8 +388,11 @@ def main() -> None:
     parser.add_argument("--cpu-worlds", type=int, nargs="*", default=[64, 256])
     parser.add_argument("--colliders", nargs="+", choices=["fitted", "capsules"], default=["fitted"],
                         help="collider styles of the training model, each measured in turn (EnvConfig.colliders)")
-    parser.add_argument("--raw-variants", nargs="*", choices=sorted(RAW_VARIANTS), default=[],
-                        help="also time the raw path on these edits of the model (diagnostics, RAW_VARIANTS)")
+    parser.add_argument("--raw-variants", nargs="*", type=raw_variant, default=[],
+                        help=f"also time the raw path on these edits of the model (diagnostics: "
+                             f"{', '.join(sorted(RAW_VARIANTS))}; 'a+b' combines)")
+    parser.add_argument("--profile-kernels", type=Path, default=None,
+                        help="append a GPU kernel profile of each raw path at the largest size to this text file")
     parser.add_argument("--cpu-threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=200, help="timed control steps per GPU measurement")
     parser.add_argument("--cpu-steps", type=int, default=50, help="timed control steps per CPU measurement")
@@ -367,7 +410,9 @@ def main() -> None:
     for style in args.colliders:
         robot, sim = load_g1(style)
         models[style] = geom_type_counts(sim.model)
-        runs = [functools.partial(raw_warp, robot, sim, w, args.steps, device, v)
+        largest = max(args.worlds, default=None)
+        runs = [functools.partial(raw_warp, robot, sim, w, args.steps, device, v,
+                                  args.profile_kernels if w == largest and device.startswith("cuda") else None)
                 for v in (None, *args.raw_variants) for w in args.worlds]
         runs += [functools.partial(through_backend, "MujocoWarpBackend",
                                    lambda w=w, s=sim: MujocoWarpBackend(s, w, device=device), robot, sim, w, args.steps,
@@ -386,11 +431,13 @@ def main() -> None:
     print(f"device: {card}; {simulator_line()}; {SUBSTEPS} substeps, nconmax {NCONMAX}, njmax {NJMAX}")
     for style, counts in models.items():
         print(f"colliders {style}: geoms {', '.join(f'{n} {c}' for n, c in counts.items())}")
-    print("\n| colliders | path | worlds | physics steps/s | first call s (compile, capture) |")
-    print("|---|---|---:|---:|---:|")
+    print("\n| colliders | path | worlds | physics steps/s | first call s (compile, capture) "
+          "| solver iterations, mean / max |")
+    print("|---|---|---:|---:|---:|---:|")
     for r in rows:
+        niter = f"{r['solver_niter_mean']:.1f} / {r['solver_niter_max']}" if "solver_niter_mean" in r else "–"
         print(f"| {r['colliders']} | {r['path']} | {r['worlds']} | {r['physics_steps_per_s']:,.0f} "
-              f"| {r['first_call_s']:.1f} |")
+              f"| {r['first_call_s']:.1f} | {niter} |")
     for style, check in checks.items():
         verdict = "PASS" if check["passed"] else "FAIL"
         print(f"\nparity ({style}) on {check['states']} states: {verdict} (one step, all but motion_box_box: "
