@@ -21,7 +21,9 @@ Usage (a GPU machine without network; repo installed with `pip install --no-deps
   python benchmarks/sim_throughput.py --colliders capsules --raw-variants no-sensors condim1-off-feet --parity-states 0
   python benchmarks/sim_throughput.py --worlds --parity-states 0 --cpu-worlds 64 256   # CPU backend only
 Without the Menagerie package, point UFO_G1_MJCF at the stripped model that `ufo robot simplify g1` writes
-(it compiles to the same training model).
+(it compiles to the same training model). Pointed at another G1 MJCF with the same joint and body names (the
+reference's capsule G1 with its mesh geoms deleted, for one), it times that model with our actuators, options
+and sensors: `UFO_G1_MJCF=ref_g1.xml python benchmarks/sim_throughput.py --colliders fitted ...`.
 """
 
 from __future__ import annotations
