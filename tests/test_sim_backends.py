@@ -183,3 +183,42 @@ def _rotate(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     out = np.zeros(3)
     mujoco.mju_rotVecQuat(out, vec, quat)
     return out
+
+
+def test_raw_variants_change_their_own_setting_on_a_copy(g1):
+    """The benchmark's diagnostic edits (RAW_VARIANTS) each change the one thing they are named for, on a copy:
+    the training model the backends step stays as built."""
+    import copy
+
+    robot, sim = g1
+    settings = {"solver caps": lambda m: (m.opt.iterations, m.opt.ls_iterations),
+                "jacobian": lambda m: m.opt.jacobian, "flags": lambda m: m.opt.disableflags,
+                "condim": lambda m: m.geom_condim.tobytes()}
+    expected = {"no-sensors": {"flags"}, "solver-10-20": {"solver caps"}, "sparse-jacobian": {"jacobian"},
+                "condim1-off-feet": {"condim"}}
+    assert set(expected) == set(bench.RAW_VARIANTS)
+    before = copy.deepcopy(sim.model)
+    edited = {}
+    for name, edit in bench.RAW_VARIANTS.items():
+        edited[name] = copy.deepcopy(sim.model)
+        edit(robot, edited[name])
+        changed = {key for key, get in settings.items() if get(edited[name]) != get(before)}
+        assert changed == expected[name], name
+        assert all(get(sim.model) == get(before) for get in settings.values()), f"{name} edited the original"
+    assert edited["no-sensors"].opt.disableflags & mujoco.mjtDisableBit.mjDSBL_SENSOR
+    assert settings["solver caps"](edited["solver-10-20"]) == (10, 20)
+    assert edited["sparse-jacobian"].opt.jacobian == mujoco.mjtJacobian.mjJAC_SPARSE
+    condim = edited["condim1-off-feet"].geom_condim
+    feet = [mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_BODY, b) for b in bench.foot_bodies(robot)]
+    on_feet = np.isin(sim.model.geom_bodyid, feet)
+    robot_geoms = sim.model.geom_bodyid > 0
+    assert on_feet.any() and (condim[on_feet] == 3).all() and (condim[~robot_geoms] == 3).all()
+    assert (condim[robot_geoms & ~on_feet] == 1).all()
+
+
+def test_raw_variant_names_combine_with_plus_and_unknown_ones_are_refused():
+    import argparse
+
+    assert bench.raw_variant("no-sensors+solver-10-20") == "no-sensors+solver-10-20"
+    with pytest.raises(argparse.ArgumentTypeError, match=r"unknown raw variant no-such.*no-sensors"):
+        bench.raw_variant("no-sensors+no-such")
