@@ -11,8 +11,12 @@ import torch
 from ufo_fb.agent import FBAgent
 from ufo_fb.config import FBConfig
 
+from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
+from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.motion.library import MotionLibrary
 from ufo_core.protocols import AgentContext
 from ufo_core.train.cuda_graph import GraphedStep
+from ufo_core.train.expert import ExpertMotions
 from ufo_core.train.replay import ReplayBuffer
 
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
@@ -47,33 +51,64 @@ def _agent(device: torch.device, graphs: bool) -> FBAgent:
     return FBAgent(cfg, ctx)
 
 
-def _replay(device: torch.device) -> ReplayBuffer:
+def _replay(device: torch.device, obs_dims: dict[str, int] | None = None, action_dim: int = ACT,
+            aux_names: tuple[str, ...] = ()) -> ReplayBuffer:
     g = torch.Generator(device=device).manual_seed(1)
     replay = ReplayBuffer(16 * 32, 16, device)
     for _ in range(32):
-        replay.add({"obs/state": torch.randn(16, OBS, generator=g, device=device),
-                    "action": torch.rand(16, ACT, generator=g, device=device) * 2 - 1,
-                    "z": torch.zeros(16, Z, device=device),
-                    "terminated": torch.zeros(16, dtype=torch.bool, device=device)},
+        rows = {f"obs/{k}": torch.randn(16, d, generator=g, device=device)
+                for k, d in (obs_dims or {"state": OBS}).items()}
+        rows |= {f"aux/{name}": torch.rand(16, generator=g, device=device) for name in aux_names}
+        replay.add(rows | {"action": torch.rand(16, action_dim, generator=g, device=device) * 2 - 1,
+                           "z": torch.zeros(16, Z, device=device),
+                           "terminated": torch.zeros(16, dtype=torch.bool, device=device)},
                    torch.zeros(16, dtype=torch.bool, device=device))
     return replay
 
 
-@cuda
-def test_the_recorded_update_learns_what_the_eager_one_does() -> None:
-    """Same initial state, replay and random streams: the losses of 12 updates (3 eager warm-ups, the
+def _assert_same_learning(eager: FBAgent, graphed: FBAgent, replay: ReplayBuffer, updates: int = 12) -> None:
+    """Same initial state, replay and random streams: the metrics of every update (3 eager warm-ups, the
     recording, then replays) match the eager agent's, and so do the parameters afterwards."""
-    device = torch.device("cuda")
-    eager, graphed = _agent(device, False), _agent(device, True)
     graphed.load_state_dict(copy.deepcopy(eager.state_dict()))
-    replay = _replay(device)
-    for _ in range(12):  # both learners use the same TF32 setting, so their arithmetic is the same
+    for _ in range(updates):  # both learners use the same TF32 setting, so their arithmetic is the same
         a, b = eager.update(replay), graphed.update(replay)
         for k in a:
             torch.testing.assert_close(b[k], a[k], rtol=1e-4, atol=1e-5, msg=k)
     for (name, p), q in zip(eager.nets.named_parameters(), graphed.nets.parameters(), strict=True):
         torch.testing.assert_close(q, p, rtol=1e-4, atol=1e-5, msg=name)
     assert graphed._learner._recorded  # the step was recorded, not run eagerly throughout
+
+
+@cuda
+def test_the_recorded_update_learns_what_the_eager_one_does() -> None:
+    device = torch.device("cuda")
+    _assert_same_learning(_agent(device, False), _agent(device, True), _replay(device))
+
+
+@cuda
+def test_the_recorded_cpr_update_with_the_aux_critic_learns_what_the_eager_one_does(robot, sim) -> None:
+    """The UFO FB preset's update: discriminator with its gradient penalty (a double backward), expert-window
+    latents, the discriminator and aux critics and the aux reward scaler, all inside the recorded step. Expert
+    windows come from the synthetic motion library of a two-world G1 environment, drawn on the GPU."""
+    device = torch.device("cuda")
+    env = HumanoidEnv(robot, EnvConfig(num_envs=2, backend="mujoco", threads=1, noise=ObservationNoise(enabled=False),
+                                       domain_rand=DomainRandomization.off()), MotionLibrary.synthetic(robot), sim=sim)
+    small = {"hidden": 64, "depth": 1, "embed_depth": 2}
+    cfg = FBConfig.from_data({
+        "z_dim": Z, "batch_size": 64, "forward": small, "critic": small, "aux_critic": small, "actor": small,
+        "backward": {"hidden": 32}, "discriminator": {"hidden": 32, "hidden_layers": 2},
+        "rollout_expert_trajectories": False})
+    aux = tuple(env.aux_names)
+
+    def agent(graphs: bool) -> FBAgent:
+        ctx = AgentContext(obs_dims=env.observation_dims, action_dim=env.spec.num_joints, aux_names=aux,
+                           device=device, seed=3, expert=ExpertMotions(env, seed=5, device=device), cuda_graphs=graphs)
+        torch.manual_seed(0)
+        return FBAgent(cfg, ctx)
+
+    assert cfg.reg_coeff > 0 and cfg.reg_coeff_aux > 0 and cfg.expert_asm_ratio > 0  # the preset's terms are on
+    _assert_same_learning(agent(False), agent(True),
+                          _replay(device, dict(env.observation_dims), env.spec.num_joints, aux))
 
 
 @cuda

@@ -70,6 +70,13 @@ def test_dense_parallel_members_are_orthogonal_with_gain_sqrt2(in_dim: int, out_
     assert not torch.allclose(w[0], w[1])  # members are drawn independently
 
 
+def test_a_single_member_layer_has_gain_one_like_the_reference_linear() -> None:
+    """The actor is built from one-member layers; the reference makes those plain Linears with gain 1."""
+    torch.manual_seed(0)
+    w = DenseParallel(1, 8, 4).weight.detach()[0]
+    torch.testing.assert_close(w.T @ w, torch.eye(4), atol=1e-5, rtol=0)
+
+
 def test_linear_init_is_orthogonal_gain_one_with_zero_bias() -> None:
     torch.manual_seed(0)
     lin = nn.Linear(10, 4)

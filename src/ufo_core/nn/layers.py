@@ -43,8 +43,10 @@ class DenseParallel(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """Orthogonal with gain sqrt(2) (suits the ReLU-like Mish that follows), zero bias."""
-        _orthogonal_(self.weight, math.sqrt(2.0))
+        """Orthogonal with gain sqrt(2) (suits the ReLU-like Mish that follows) for an ensemble, gain 1 for a
+        single member, zero bias: the reference builds a one-member layer (the actor's) as a plain Linear and
+        initialises those with gain 1, and a gain of sqrt(2) there saturates twice as many initial actions."""
+        _orthogonal_(self.weight, math.sqrt(2.0) if self.n > 1 else 1.0)
         nn.init.zeros_(self.bias)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -80,7 +82,7 @@ class ParallelLayerNorm(nn.Module):
 @torch.no_grad()
 def init_weights(module: nn.Module) -> None:
     """Re-initialise one module (use with ``model.apply``): orthogonal Linear (gain 1) and DenseParallel
-    (gain sqrt 2), zero biases, unit/zero norms. Every model in this package is built already initialised so."""
+    (gain sqrt 2, or 1 for a single member), zero biases, unit/zero norms. Every model in this package is built already initialised so."""
     if isinstance(module, nn.Linear):
         _orthogonal_(module.weight, 1.0)
         if module.bias is not None:
