@@ -79,6 +79,21 @@ def test_run_folder_finite_falling_loss_and_exact_resume_after_a_crash(tmp_path:
     assert comparable(read_metrics(crashed_dir / "metrics.csv")) == comparable(straight)
 
 
+def test_terminations_reach_the_replay_with_their_final_observations(tmp_path: Path):
+    """With fall terminations on (root below 0.9 of standing height: lying starts end at once, standing ones
+    within about a second), terminated transitions are kept, sampled as terminated, and learnt from."""
+    cfg, agent = small_config(1024, "env.fall_height_fraction=0.9")
+    trainer = Trainer(cfg, tmp_path / "run", agent)
+    rows = trainer.run()
+    assert all(math.isfinite(v) for r in rows for v in r.values())
+    replay = trainer.replay
+    stored_rows = int(replay.fields["terminated"].sum())
+    linked = int((replay.terminal_slot >= 0).sum())
+    assert stored_rows > 0 and linked == min(stored_rows, replay.terminal_capacity)
+    sample = replay.sample(2048, generator=torch.Generator().manual_seed(0), next_keys=("obs/state",))
+    assert sample["terminated"].any()
+
+
 def test_resume_without_replay_is_reported_approximate(tmp_path: Path):
     cfg, agent = small_config(1024, "train.checkpoint_buffer=false")
     Trainer(cfg, tmp_path, agent).run()

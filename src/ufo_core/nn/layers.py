@@ -82,7 +82,8 @@ class ParallelLayerNorm(nn.Module):
 @torch.no_grad()
 def init_weights(module: nn.Module) -> None:
     """Re-initialise one module (use with ``model.apply``): orthogonal Linear (gain 1) and DenseParallel
-    (gain sqrt 2, or 1 for a single member), zero biases, unit/zero norms. Every model in this package is built already initialised so."""
+    (gain sqrt 2, or 1 for a single member), zero biases, unit/zero norms. Every model in this package is
+    built already initialised so."""
     if isinstance(module, nn.Linear):
         _orthogonal_(module.weight, 1.0)
         if module.bias is not None:

@@ -6,8 +6,12 @@ consecutive steps can be read for algorithms that want them. Only observations a
 halves the memory of an (obs, next obs) layout.
 
 Sampling is uniform over *transitions* (the reference chose a trajectory segment first, which over-samples
-short segments). A transition whose episode ended at that step has no stored successor (the next row is the
-reset state), so it is excluded; so is the newest row, whose successor is not stored yet. The sampleable rows
+short segments). A transition whose episode ended at that step has no successor in the next row (that is the
+reset state), so it is excluded, and so is the newest row, whose successor is not stored yet. Terminations are
+the exception, because an agent can only learn that a fall ends everything from the terminated transitions
+themselves: with `terminal_fraction` > 0 their final observations go to a side store of that fraction of the
+capacity, and those rows are sampled with it as their next (and future) observation. When more terminal rows
+are in the buffer than the side store holds, the oldest lose theirs and are excluded again. The sampleable rows
 are counted once per added vector step (a cumulative sum), and every draw is an exact uniform pick among them
 on the device, without a host synchronisation: the learner can queue many updates ahead of the GPU.
 """
@@ -22,11 +26,13 @@ import torch
 Tree = dict[str, torch.Tensor]
 class ReplayBuffer:
     def __init__(self, capacity: int | None, num_envs: int, device: torch.device, *,
-                 dtype: torch.dtype = torch.float32, max_bytes: int | None = None):
+                 dtype: torch.dtype = torch.float32, max_bytes: int | None = None, terminal_fraction: float = 0.0):
         """`capacity` in transitions, or (capacity None) `max_bytes`: as many transitions as fit, which is known
-        once the first step shows the fields' widths."""
+        once the first step shows the fields' widths (the side store of terminal observations included)."""
         if (capacity is None) == (max_bytes is None):
             raise ValueError("give the replay capacity either in transitions or in bytes, not both")
+        if not 0.0 <= terminal_fraction <= 1.0:
+            raise ValueError(f"terminal_fraction is a fraction of the capacity in [0, 1], got {terminal_fraction}")
         if capacity is not None and capacity < 2 * num_envs:
             raise ValueError(f"replay capacity {capacity} must hold at least two vector steps of {num_envs} worlds")
         self.slots = capacity // num_envs if capacity is not None else 0  # 0 until sized from max_bytes
@@ -40,15 +46,27 @@ class ReplayBuffer:
         self.filled = 0  # slots written (≤ slots)
         self._valid_cdf: torch.Tensor | None = None  # cumulative count of sampleable rows (flat), per add
         self._valid_count = 0
+        self.terminal_fraction = terminal_fraction
+        # the side store: final observations of terminated transitions, a ring of `terminal_capacity` entries;
+        # terminal_slot (per row) points into it or is -1, terminal_owner (per entry) is its row (flat) or -1
+        self.terminal_fields: Tree = {}
+        self.terminal_slot = torch.zeros(0, dtype=torch.long, device=device)
+        self.terminal_owner = torch.zeros(0, dtype=torch.long, device=device)
+        self.terminal_cursor = 0
 
     @property
     def capacity(self) -> int:
         return self.slots * self.num_envs
 
     @property
+    def terminal_capacity(self) -> int:
+        return int(self.capacity * self.terminal_fraction)
+
+    @property
     def nbytes(self) -> int:
-        """The memory the stored fields and episode ends take."""
-        return sum(b.numel() * b.element_size() for b in self.fields.values()) + self.done.numel()
+        """The memory the stored fields, episode ends and the terminal side store take."""
+        tensors = [*self.fields.values(), *self.terminal_fields.values(), self.terminal_slot, self.terminal_owner]
+        return sum(b.numel() * b.element_size() for b in tensors) + self.done.numel()
 
     def __len__(self) -> int:
         return self.filled * self.num_envs
@@ -57,7 +75,11 @@ class ReplayBuffer:
         """Storage for fields shaped like `example` (one vector step), sized from max_bytes if asked."""
         dtypes = {k: self.dtype if v.is_floating_point() else v.dtype for k, v in example.items()}
         if self.max_bytes is not None:
-            row = 1 + sum(v[0].numel() * torch.empty((), dtype=dtypes[k]).element_size() for k, v in example.items())
+            width = {k: v[0].numel() * torch.empty((), dtype=dtypes[k]).element_size() for k, v in example.items()}
+            # with a terminal store, each row also has its entry index (8 bytes) and each entry its row (8 bytes)
+            entry = sum(w for k, w in width.items() if k.startswith("obs/")) + 8
+            row = math.ceil(1 + sum(width.values()) + (8 + self.terminal_fraction * entry if self.terminal_fraction
+                                                       else 0))
             self.slots = self.max_bytes // (row * self.num_envs)
             if self.slots < 2:
                 raise ValueError(f"train.buffer_gb = {self.max_bytes / 2**30:.3g} GiB holds {self.slots} vector steps "
@@ -66,18 +88,63 @@ class ReplayBuffer:
             self.done = torch.zeros(self.slots, self.num_envs, dtype=torch.bool, device=self.device)
         self.fields = {k: torch.zeros(self.slots, *v.shape, dtype=dtypes[k], device=self.device)
                        for k, v in example.items()}
+        if self.terminal_fraction:
+            n = self.terminal_capacity
+            self.terminal_fields = {k: torch.zeros(n, *v.shape[1:], dtype=dtypes[k], device=self.device)
+                                    for k, v in example.items() if k.startswith("obs/")}
+            self.terminal_slot = torch.full((self.slots, self.num_envs), -1, dtype=torch.long, device=self.device)
+            self.terminal_owner = torch.full((n,), -1, dtype=torch.long, device=self.device)
 
-    def add(self, step: Mapping[str, torch.Tensor], done: torch.Tensor) -> None:
+    def add(self, step: Mapping[str, torch.Tensor], done: torch.Tensor, *,
+            terminal: torch.Tensor | None = None, final: Mapping[str, torch.Tensor] | None = None) -> None:
         """One vector step: `step` maps flat names (e.g. "obs/state", "action", "z") to (num_envs, ...)
-        tensors; `done` marks worlds whose episode ended with this transition."""
+        tensors; `done` marks worlds whose episode ended with this transition. `terminal` (num_envs,) marks the
+        terminated ones among them and `final` holds their final observations ("obs/<k>", one row per marked
+        world, in world order), which the side store keeps as their successors."""
         if not self.fields:
             self._allocate(step)
         for k, buf in self.fields.items():
             buf[self.cursor] = step[k]
         self.done[self.cursor] = done
+        if self.terminal_fraction:
+            self._forget_terminals(self.terminal_slot[self.cursor])  # the row's old entries, if any
+            if terminal is not None and final is not None:
+                self._store_terminals(terminal, final)
+        elif terminal is not None and bool(terminal.any()):
+            raise ValueError("terminated transitions reached a replay buffer without a terminal store, so they "
+                             "would never be learnt: build it with terminal_fraction > 0")
         self.cursor = (self.cursor + 1) % self.slots
         self.filled = min(self.filled + 1, self.slots)
         self._valid_cdf = None
+
+    def _forget_terminals(self, entries: torch.Tensor) -> None:
+        """Frees side-store entries (-1s ignored) and unlinks the rows that still point at them."""
+        entries = entries[entries >= 0]
+        owners = self.terminal_owner[entries]
+        linked = owners >= 0
+        owners, entries = owners[linked], entries[linked]
+        slot_view = self.terminal_slot.view(-1)
+        still = slot_view[owners] == entries
+        slot_view[owners[still]] = -1
+        self.terminal_owner[entries] = -1
+
+    def _store_terminals(self, terminal: torch.Tensor, final: Mapping[str, torch.Tensor]) -> None:
+        worlds = torch.nonzero(terminal.to(self.device)).flatten()
+        n, cap = worlds.numel(), self.terminal_capacity
+        if n == 0 or cap == 0:
+            return
+        if n > cap:  # more terminations in one step than the store holds: keep the last `cap`
+            worlds, final = worlds[-cap:], {k: v[-cap:] for k, v in final.items()}
+            n = cap
+        entries = (self.terminal_cursor + torch.arange(n, device=self.device)) % cap
+        self._forget_terminals(entries)  # the oldest entries make room
+        for k, buf in self.terminal_fields.items():
+            if k not in final:
+                raise ValueError(f"final observations lack '{k}'; give every stored observation field")
+            buf[entries] = final[k].to(self.device, buf.dtype)
+        self.terminal_slot[self.cursor, worlds] = entries
+        self.terminal_owner[entries] = self.cursor * self.num_envs + worlds
+        self.terminal_cursor = (self.terminal_cursor + n) % cap
 
     def sample(self, n: int, *, generator: torch.Generator, next_keys: tuple[str, ...] = (),
                future_keys: tuple[str, ...] = (), future_mean: float = 10.0) -> Tree:
@@ -90,13 +157,26 @@ class ReplayBuffer:
         t, e = self._draw(n, generator)
         nxt = (t + 1) % self.slots
         out = {k: _read(buf, t, e) for k, buf in self.fields.items()}
-        out |= {f"next/{k}": _read(self.fields[k], nxt, e) for k in next_keys}
+        entry = self.terminal_slot[t, e] if self.terminal_fraction else None
+        out |= {f"next/{k}": self._successor(k, _read(self.fields[k], nxt, e), entry) for k in next_keys}
         if future_keys:
             offset = self._future_offsets(t, e, future_mean, generator)
             later = (t + offset) % self.slots
-            out |= {f"future/{k}": _read(self.fields[k], later, e) for k in future_keys}
-            out["future_offset"] = offset
+            out |= {f"future/{k}": self._successor(k, _read(self.fields[k], later, e), entry) for k in future_keys}
+            out["future_offset"] = offset if entry is None else torch.where(entry >= 0, 1, offset)
         return out
+
+    def _successor(self, key: str, stored: torch.Tensor, entry: torch.Tensor | None) -> torch.Tensor:
+        """`stored` (the next or a later row), or the final observation where the sampled row terminated: a
+        terminated episode has nothing after its final observation."""
+        if entry is None:
+            return stored
+        if key not in self.terminal_fields:
+            raise ValueError(f"'{key}' of a terminated transition's successor is not stored; only observations are")
+        final = self.terminal_fields[key][entry.clamp_min(0)]
+        final = final.float() if final.is_floating_point() else final
+        mask = (entry >= 0).view(-1, *([1] * (stored.dim() - 1)))
+        return torch.where(mask, final, stored)
 
     def _future_offsets(self, t: torch.Tensor, e: torch.Tensor, mean: float, generator) -> torch.Tensor:
         if mean < 1:
@@ -114,10 +194,13 @@ class ReplayBuffer:
         return torch.minimum(k, last)
 
     def _draw(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """n (slot, world) pairs uniformly over the sampleable rows: stored, not the newest, not an episode end."""
+        """n (slot, world) pairs uniformly over the sampleable rows: stored, and with a successor (not the newest
+        row, not an episode end, unless the row terminated and the side store has its final observation)."""
         if self._valid_cdf is None:
             valid = ~self.done
             valid[(self.cursor - 1) % self.slots] = False  # the newest row has no successor yet
+            if self.terminal_fraction:
+                valid |= self.terminal_slot >= 0
             if self.filled < self.slots:
                 valid[self.filled:] = False
             self._valid_cdf = valid.flatten().cumsum(0)
@@ -129,7 +212,11 @@ class ReplayBuffer:
         return flat // self.num_envs, flat % self.num_envs
 
     def state_dict(self) -> dict:
-        return {"fields": dict(self.fields), "done": self.done, "cursor": self.cursor, "filled": self.filled}
+        state = {"fields": dict(self.fields), "done": self.done, "cursor": self.cursor, "filled": self.filled}
+        if self.terminal_fraction:
+            state["terminal"] = {"fields": dict(self.terminal_fields), "slot": self.terminal_slot,
+                                 "owner": self.terminal_owner, "cursor": self.terminal_cursor}
+        return state
 
     def load_state_dict(self, state: dict) -> None:
         if not self.fields and self.max_bytes is not None:
@@ -141,7 +228,29 @@ class ReplayBuffer:
                        for k, v in state["fields"].items()}
         self.done.copy_(state["done"])
         self.cursor, self.filled = int(state["cursor"]), int(state["filled"])
+        if self.terminal_fraction:
+            self._load_terminals(state.get("terminal"))
         self._valid_cdf = None
+
+    def _load_terminals(self, state: dict | None) -> None:
+        """The side store from a checkpoint; an empty one for a checkpoint saved without (its terminated rows
+        then stay excluded, as they were when it was saved)."""
+        n = self.terminal_capacity
+        if state is None:
+            self.terminal_fields = {k: torch.zeros(n, *v.shape[2:], dtype=v.dtype, device=self.device)
+                                    for k, v in self.fields.items() if k.startswith("obs/")}
+            self.terminal_slot = torch.full(self.done.shape, -1, dtype=torch.long, device=self.device)
+            self.terminal_owner = torch.full((n,), -1, dtype=torch.long, device=self.device)
+            self.terminal_cursor = 0
+            return
+        if state["owner"].shape != (n,):
+            raise ValueError(f"the replay state's terminal store holds {state['owner'].shape[0]} observations, this "
+                             f"buffer's {n}: resume with the run's buffer size and --num-envs")
+        self.terminal_fields = {k: v.to(self.device, self.fields[k].dtype, copy=True)
+                                for k, v in state["fields"].items()}
+        self.terminal_slot = state["slot"].to(self.device, torch.long, copy=True)
+        self.terminal_owner = state["owner"].to(self.device, torch.long, copy=True)
+        self.terminal_cursor = int(state["cursor"])
 
 
 def _read(buf: torch.Tensor, t: torch.Tensor, e: torch.Tensor) -> torch.Tensor:

@@ -43,6 +43,10 @@ from ufo_core.train.expert import ExpertMotions
 from ufo_core.train.replay import ReplayBuffer
 from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves, read_metrics, write_run_report
 
+#: Share of the replay capacity kept for the final observations of terminated transitions, when the environment
+#: terminates episodes (env.fall_height_fraction); a quarter holds them unless most episodes end in a fall.
+TERMINAL_FRACTION = 0.25
+
 
 class NonFiniteError(UfoError):
     """A metric or parameter became NaN/inf; the run stops before the bad state reaches a checkpoint."""
@@ -117,9 +121,13 @@ class Trainer:
         self.replicas = Replicas(self.agent, dist)
         self.replicas.broadcast()  # every rank starts from rank 0's networks
         dtype = torch.bfloat16 if t.buffer_dtype == "bfloat16" else torch.float32
-        self.replay = (ReplayBuffer(t.buffer_size, self.env.num_envs, self.device, dtype=dtype) if t.buffer_gb is None
+        # terminations (env.fall_height_fraction) are learnt from their final observations, kept beside the
+        # trajectories; without terminations nothing is set aside
+        terminal = TERMINAL_FRACTION if self.env.cfg.fall_height_fraction is not None else 0.0
+        self.replay = (ReplayBuffer(t.buffer_size, self.env.num_envs, self.device, dtype=dtype,
+                                    terminal_fraction=terminal) if t.buffer_gb is None
                        else ReplayBuffer(None, self.env.num_envs, self.device, dtype=dtype,
-                                         max_bytes=int(t.buffer_gb * 2**30)))
+                                         max_bytes=int(t.buffer_gb * 2**30), terminal_fraction=terminal))
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 2)
         self.progress = Progress()
         self.obs: dict[str, torch.Tensor] | None = None
@@ -288,7 +296,13 @@ class Trainer:
         step = {f"obs/{k}": v for k, v in obs.items()}
         step |= {"action": action, "z": z, "terminated": res.terminated.to(dev)}
         step |= {f"aux/{k}": v.to(dev) for k, v in res.aux.items()}
-        self.replay.add(step, done)
+        if self.replay.terminal_fraction and res.final_observation is not None:
+            ended = torch.nonzero(res.terminated | res.truncated).flatten()  # the rows of final_observation
+            fell = res.terminated[ended]
+            final = {f"obs/{k}": v[fell].to(dev) for k, v in res.final_observation.items()}
+            self.replay.add(step, done, terminal=res.terminated.to(dev), final=final)
+        else:
+            self.replay.add(step, done)
         for k, v in res.aux.items():
             self._accumulate(f"rollout/{k}", v.mean().to(dev))
         self._accumulate("rollout/root_height", env.backend.state().qpos[:, 2].mean().to(dev))
