@@ -9,7 +9,9 @@
 # SUITE=tracking (or goal, reward) evaluates one suite only, for a lease too short for all three; default: all.
 # Networks: the paper's widths at depth 2 (2048 → 1024 wide, 6 → 2 deep), so that a few minutes hold thousands of
 # updates; schedules are each algorithm's paper preset. TeCH's TE-only phase is cut to 20k transitions and its
-# learning rates raised to its tiny preset's (the paper's are for a 192 M-step run); both are stated in the output.
+# learning rates are the paper's times 6 (actor and critic 3e-4), all by the one factor: the paper's ratios
+# (φ : actor 1 : 62, dual : φ 50 : 1) keep the dual variable alive; the tiny preset's rates, used until
+# 2026-12-13, drove λ to 1e-9 within 10k updates and let φ spread to orthogonality. Both are stated in the output.
 # The learner takes the fast path (CUDA graphs, bfloat16 hidden layers; benchmarks/train_throughput.py checks its
 # numerics) and the worlds run on MuJoCo's CPU backend (all cores), which spares the budget warp's first-call
 # compilation; evaluation runs there too. BACKEND=mujoco-warp trains and evaluates on the GPU simulator instead
@@ -26,9 +28,9 @@ for net in critic aux_critic actor; do
 done
 case $algo in
   fb) nets+=(--set agent.forward.hidden=1024 --set agent.forward.depth=2 --set agent.forward.embed_depth=2) ;;
-  tech) nets+=(--set agent.te_pretrain_env_steps=20480 --set agent.lr_goal_encoder=1e-4 --set agent.lr_actor=3e-4
-               --set agent.lr_critic=3e-4 --set agent.lr_aux_critic=3e-4 --set agent.lr_discriminator=1e-4
-               --set agent.lr_dual=1e-3) ;;
+  tech) nets+=(--set agent.te_pretrain_env_steps=20480 --set agent.lr_goal_encoder=4.8e-6 --set agent.lr_actor=3e-4
+               --set agent.lr_critic=3e-4 --set agent.lr_aux_critic=1.2e-4 --set agent.lr_discriminator=1.2e-5
+               --set agent.lr_dual=2.4e-4) ;;
 esac
 stage=${STAGE:-all}
 case $stage in all|train|eval) ;; *) echo "STAGE is all, train or eval, not '$stage'" >&2; exit 2 ;; esac
