@@ -89,5 +89,6 @@ def train(
                       f"{int(row['updates']):>7,} updates  {losses}", highlight=False)
 
     trainer.run(on_row=show if dist.is_main else None)
+    dist.barrier()  # the other ranks wait for rank 0's report, so that no rank tears down while another works
     dist.close()
     say(f"done: {run_dir}/metrics.csv, {run_dir}/learning_curves.png, checkpoints in {run_dir}/checkpoints")
