@@ -32,7 +32,7 @@ def _fill(buf: ReplayBuffer, steps: int, ends: dict[tuple[int, int], str], start
         done = torch.tensor([k is not None for k in kind])
         step = {"obs/state": _obs(t), "action": torch.full((WORLDS, 1), float(t)), "terminated": terminated}
         final = {"obs/state": -_obs(t)[terminated] - 1}
-        buf.add(step, done, terminal=terminated, final=final)
+        buf.add(step, done, final=final)
 
 
 def _draw(buf: ReplayBuffer, n: int = 6000, **kw) -> dict[str, torch.Tensor]:

@@ -96,11 +96,11 @@ class ReplayBuffer:
             self.terminal_owner = torch.full((n,), -1, dtype=torch.long, device=self.device)
 
     def add(self, step: Mapping[str, torch.Tensor], done: torch.Tensor, *,
-            terminal: torch.Tensor | None = None, final: Mapping[str, torch.Tensor] | None = None) -> None:
+            final: Mapping[str, torch.Tensor] | None = None) -> None:
         """One vector step: `step` maps flat names (e.g. "obs/state", "action", "z") to (num_envs, ...)
-        tensors; `done` marks worlds whose episode ended with this transition. `terminal` (num_envs,) marks the
-        terminated ones among them and `final` holds their final observations ("obs/<k>", one row per marked
-        world, in world order), which the side store keeps as their successors."""
+        tensors; `done` marks worlds whose episode ended with this transition. `final` holds the final
+        observations ("obs/<k>", one row per world, in world order) of the worlds that `step["terminated"]`
+        marks, which the side store keeps as their successors."""
         if not self.fields:
             self._allocate(step)
         for k, buf in self.fields.items():
@@ -108,9 +108,9 @@ class ReplayBuffer:
         self.done[self.cursor] = done
         if self.terminal_fraction:
             self._forget_terminals(self.terminal_slot[self.cursor])  # the row's old entries, if any
-            if terminal is not None and final is not None:
-                self._store_terminals(terminal, final)
-        elif terminal is not None and bool(terminal.any()):
+            if final is not None:
+                self._store_terminals(step["terminated"], final)
+        elif final is not None and any(v.shape[0] for v in final.values()):
             raise ValueError("terminated transitions reached a replay buffer without a terminal store, so they "
                              "would never be learnt: build it with terminal_fraction > 0")
         self.cursor = (self.cursor + 1) % self.slots
@@ -173,8 +173,7 @@ class ReplayBuffer:
             return stored
         if key not in self.terminal_fields:
             raise ValueError(f"'{key}' of a terminated transition's successor is not stored; only observations are")
-        final = self.terminal_fields[key][entry.clamp_min(0)]
-        final = final.float() if final.is_floating_point() else final
+        final = _read(self.terminal_fields[key], entry.clamp_min(0))
         mask = (entry >= 0).view(-1, *([1] * (stored.dim() - 1)))
         return torch.where(mask, final, stored)
 
@@ -253,7 +252,7 @@ class ReplayBuffer:
         self.terminal_cursor = int(state["cursor"])
 
 
-def _read(buf: torch.Tensor, t: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+def _read(buf: torch.Tensor, *index: torch.Tensor) -> torch.Tensor:
     """Rows as float32 (whatever the storage precision); integer and boolean fields keep their dtype."""
-    rows = buf[t, e]
+    rows = buf[index]
     return rows.float() if rows.is_floating_point() else rows

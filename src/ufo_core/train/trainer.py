@@ -296,13 +296,11 @@ class Trainer:
         step = {f"obs/{k}": v for k, v in obs.items()}
         step |= {"action": action, "z": z, "terminated": res.terminated.to(dev)}
         step |= {f"aux/{k}": v.to(dev) for k, v in res.aux.items()}
+        final = None
         if self.replay.terminal_fraction and res.final_observation is not None:
-            ended = torch.nonzero(res.terminated | res.truncated).flatten()  # the rows of final_observation
-            fell = res.terminated[ended]
+            fell = res.terminated[res.terminated | res.truncated]  # among the rows of final_observation
             final = {f"obs/{k}": v[fell].to(dev) for k, v in res.final_observation.items()}
-            self.replay.add(step, done, terminal=res.terminated.to(dev), final=final)
-        else:
-            self.replay.add(step, done)
+        self.replay.add(step, done, final=final)
         for k, v in res.aux.items():
             self._accumulate(f"rollout/{k}", v.mean().to(dev))
         self._accumulate("rollout/root_height", env.backend.state().qpos[:, 2].mean().to(dev))
