@@ -34,7 +34,7 @@ def _line(statuses: dict[str, dict], now: float) -> str:
 def deploy(
     export: Path = typer.Option(..., "--export", help="Export folder (written by `ufo export`)."),
     target: str = typer.Option("sim", "--target", help="What is driven: sim (MuJoCo in real time) or unitree (a "
-                                                       "G1 over DDS; needs `pip install 'ufo[unitree]'`)."),
+                                                       "G1 over DDS; needs `pip install 'ufo\\[unitree]'`)."),
     transport: str = typer.Option("direct", "--transport", help="For --target sim: direct (in the robot node) or "
                                                                 "dds (a sim robot behind Unitree's DDS interface "
                                                                 "on loopback, driven by the unitree backend)."),

@@ -1,8 +1,9 @@
-"""`ufo quickstart`: the main job on the embedded default, so a fresh machine with no data can run it.
+"""`ufo quickstart`: the data half of the quickstart, which needs no data and no training.
 
-Today it builds the default motion set for a robot (synthesised, clearly labelled, or a manifest you give),
-imports it through the same pipeline as real data, and writes a report. Training joins this command when
-the agents land.
+It builds the default motion set for a robot (synthesised, clearly labelled, or a manifest you give), imports
+it through the same pipeline as real data and writes a report, so a new user sees what the agents will train
+on. The training half is `make quickstart` (`ufo train --preset tiny`, then `ufo eval`), which writes
+runs/quickstart; this command writes elsewhere by default so the two never mix in one folder.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from ufo_core.cli.common import console, friendly, load_robot
 @friendly
 def quickstart(robot: str = typer.Option("g1", help="Registered robot."),
                manifest: Path = typer.Option(None, help="Use this data manifest instead of the synthetic default."),
-               out: Path = typer.Option(Path("runs/quickstart"), help="Output folder."),
+               out: Path = typer.Option(Path("runs/motion-report"), help="Output folder."),
                control_hz: float = typer.Option(50.0)) -> None:
     """Import and inspect the default motion set on a robot and write a report (Markdown, JSON, plot)."""
     from ufo_core.motion.cache import MotionCache

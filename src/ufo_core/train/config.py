@@ -34,7 +34,8 @@ class TrainConfig(StrictModel):
     checkpoint_every: int = Field(3_200_000, ge=1)  # transitions between checkpoints (a multiple of log_every)
     checkpoint_buffer: bool = True  # save the replay buffer (exact resume) or not (smaller, approximate resume)
     keep_checkpoints: int = Field(2, ge=1)
-    #: stop at the first log row after this much wall time (with a checkpoint; `--resume` continues); None: off
+    #: stop after the vector step that passes this much wall time (with a last metrics row and a checkpoint;
+    #: `--resume` continues); None: off
     max_seconds: float | None = Field(None, gt=0)
     seed: int = 4728
     device: str = "auto"  # "auto": cuda when available, else cpu
@@ -46,7 +47,7 @@ class TrainConfig(StrictModel):
     #: eager step). Used on CUDA by a single process; data-parallel runs and CPUs step eagerly
     cuda_graphs: bool = True
     #: the networks' hidden layers in "bfloat16" (output layers, losses and optimizer state stay float32;
-    #: docs/training.md gives the measured speed and the numerics check) or "float32"
+    #: docs/benchmarks.md gives the measured speed and the numerics check) or "float32"
     precision: Literal["float32", "bfloat16"] = "float32"
     #: compile the networks for the gradient steps (torch.compile: fused elementwise kernels; the first
     #: updates take minutes to compile). Acting and evaluation stay eager
