@@ -16,6 +16,7 @@ $(BIN)/ufo: pyproject.toml plugins/*/pyproject.toml
 install: $(BIN)/ufo
 
 quickstart: $(BIN)/ufo
+	rm -rf runs/quickstart  # afresh each time: `ufo train` refuses a folder that holds a run
 	$(BIN)/ufo train --algo fb --robot g1 --preset tiny --out runs/quickstart
 	$(BIN)/ufo eval runs/quickstart --videos 1
 

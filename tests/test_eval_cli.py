@@ -11,7 +11,6 @@ PYTHONPATH run as real subprocesses, since MuJoCo's GL platform is chosen before
 from __future__ import annotations
 
 import csv
-import ctypes.util
 import functools
 import json
 import os
@@ -30,13 +29,14 @@ from typer.testing import CliRunner, Result
 from ufo_core.cli.main import app
 from ufo_core.eval.goals import load_goals, save_goals
 from ufo_core.robot import simplify
+from ufo_core.sim.video import offscreen_platform
 
 MOTIONS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "motions"
 LAFAN = MOTIONS / "lafan1_g1"
 needs_lafan = pytest.mark.skipif(not (LAFAN / "walk1_subject1.csv").is_file() or
                                  not (LAFAN / "dance1_subject1.csv").is_file(), reason="needs ../shared LAFAN1 G1")
-needs_gl = pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None and "MUJOCO_GL" not in os.environ,
-                              reason="no OSMesa (apt-get install libosmesa6) and no MUJOCO_GL set")
+needs_gl = pytest.mark.skipif(offscreen_platform() is None and "MUJOCO_GL" not in os.environ,
+                              reason="no offscreen OpenGL (apt-get install libosmesa6 or libegl1) and no MUJOCO_GL")
 
 #: `ufo train` of a tiny FB run: 4 worlds, 512 env steps, one update per 128 steps, small networks.
 TRAIN = ["train", "--algo", "fb", "--robot", "g1", "--preset", "tiny", "--num-envs", "4", "--env-steps", "512",
@@ -285,7 +285,7 @@ def test_prompt_user_reward_from_pythonpath(run: Path, tmp_path):
     (tmp_path / "my_rewards.py").write_text("def height(state):\n    return state.root_pos[:, 2]\n")
     args = ["prompt", str(run), "--reward", "my_rewards:height", "--steps", "8", "--out", str(tmp_path / "p"),
             *QUICK]
-    gl = ctypes.util.find_library("OSMesa") is not None or "MUJOCO_GL" in os.environ
+    gl = offscreen_platform() is not None or "MUJOCO_GL" in os.environ
     result = ufo_process(*args, *([] if gl else ["--no-video"]), cwd=tmp_path, PYTHONPATH=str(tmp_path))
     assert result.returncode == 0, result.stderr + result.stdout
     header, rows = csv_rows(tmp_path / "p" / "per_step.csv")

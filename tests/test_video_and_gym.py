@@ -3,7 +3,6 @@ environment checker and spaces."""
 
 from __future__ import annotations
 
-import ctypes.util
 import os
 import subprocess
 import sys
@@ -16,9 +15,10 @@ from ufo_core.env.config import DomainRandomization, EnvConfig
 from ufo_core.env.gym import GymVectorEnv
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.robot.model import RobotModel
+from ufo_core.sim.video import offscreen_platform
 
-needs_gl = pytest.mark.skipif(ctypes.util.find_library("OSMesa") is None and "MUJOCO_GL" not in os.environ,
-                              reason="no OSMesa (apt-get install libosmesa6) and no MUJOCO_GL set")
+needs_gl = pytest.mark.skipif(offscreen_platform() is None and "MUJOCO_GL" not in os.environ,
+                              reason="no offscreen OpenGL (apt-get install libosmesa6 or libegl1) and no MUJOCO_GL")
 
 
 @needs_gl
@@ -35,6 +35,17 @@ def test_render_writes_a_playable_mp4(tmp_path):
     assert len(frames) == 11  # 0.2 s at 50 Hz, both ends
     assert frames[0].shape[:2] == (64, 96)
     assert frames[0].std() > 5  # a robot on a floor, not a blank image
+
+
+def test_the_chosen_gl_platform_never_breaks_a_command_that_may_render(tmp_path):
+    """`ufo eval` picks MUJOCO_GL before it imports mujoco. A platform whose library is missing (OSMesa on a
+    machine with only EGL, seen) used to fail inside `import mujoco`, so even a wrong run folder ended in a
+    traceback; now the command reaches its own check and says what is wrong."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    result = subprocess.run([sys.executable, "-m", "ufo_core", "eval", str(tmp_path / "no-such-run")],
+                            capture_output=True, text=True, timeout=300, env={**env, "COLUMNS": "300"})
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert "no-such-run" in result.stderr + result.stdout
 
 
 def test_render_without_an_mp4_encoder_says_so_and_writes_nothing(tmp_path, monkeypatch):

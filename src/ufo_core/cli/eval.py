@@ -104,41 +104,47 @@ def evaluate(
                                            backend=backend), source="ufo eval options")
     trained, evaluator = _evaluator(run, data, settings)
     out = out or trained.checkpoint.parent.parent / "eval" / f"step_{trained.step}"
+    created = [p for p in (out, *out.parents) if not p.exists()]  # innermost first
     out.mkdir(parents=True, exist_ok=True)
-    console.print(f"evaluating {trained.cfg.algo} on {trained.cfg.robot} at {trained.step:,} env steps "
-                  f"({', '.join(suites)}) → {out}")
-    results: dict = {"run": str(run), "checkpoint": str(trained.checkpoint), "step": trained.step,
-                     "settings": settings.model_dump(mode="json")}
-    fps = trained.cfg.env.control_hz
-    if "tracking" in suites:
-        with _wall_time("tracking"):
-            result, recording = evaluator.tracking(split)
-            results["tracking"] = [result]
-            for name, p in result["policies"].items():
-                s = p["summary"]
-                console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
-                              f"{s['falls']}/{s['clips']} falls ({p['seconds']:.1f} s)")
-            _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
-    if "goal" in suites:
-        with _wall_time("goal"):
-            results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out, own_data=data is None))
-            for name, p in results["goal"]["policies"].items():
-                s = p["summary"]
-                console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
-                              f"{s['reached']}/{s['goals']} reached ({p['seconds']:.1f} s)")
-    if "reward" in suites:
-        with _wall_time("reward"):
-            results["reward"], _ = evaluator.reward()
-            for name, p in results["reward"].get("policies", {}).items():
-                console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f} ({p['seconds']:.1f} s)")
-            if "skipped" in results["reward"]:
-                console.print(f"[yellow]reward suite skipped: {results['reward']['skipped']}[/]")
-    header = {"run": str(run), "algorithm": trained.cfg.algo, "robot": trained.cfg.robot,
-              "checkpoint": f"{trained.checkpoint.name} ({trained.step:,} env steps)",
-              "device": str(trained.device), "domain randomisation": str(domain_rand),
-              "observation noise": str(noise)}
-    report = write_report(out, results, header=header, run_dir=trained.checkpoint.parent.parent)
-    console.print(f"done: {report}, {out / 'eval.json'}")
+    try:
+        console.print(f"evaluating {trained.cfg.algo} on {trained.cfg.robot} at {trained.step:,} env steps "
+                      f"({', '.join(suites)}) → {out}")
+        results: dict = {"run": str(run), "checkpoint": str(trained.checkpoint), "step": trained.step,
+                         "settings": settings.model_dump(mode="json")}
+        fps = trained.cfg.env.control_hz
+        if "tracking" in suites:
+            with _wall_time("tracking"):
+                result, recording = evaluator.tracking(split)
+                results["tracking"] = [result]
+                for name, p in result["policies"].items():
+                    s = p["summary"]
+                    console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
+                                  f"{s['falls']}/{s['clips']} falls ({p['seconds']:.1f} s)")
+                _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
+        if "goal" in suites:
+            with _wall_time("goal"):
+                results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out, own_data=data is None))
+                for name, p in results["goal"]["policies"].items():
+                    s = p["summary"]
+                    console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
+                                  f"{s['reached']}/{s['goals']} reached ({p['seconds']:.1f} s)")
+        if "reward" in suites:
+            with _wall_time("reward"):
+                results["reward"], _ = evaluator.reward()
+                for name, p in results["reward"].get("policies", {}).items():
+                    console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f} ({p['seconds']:.1f} s)")
+                if "skipped" in results["reward"]:
+                    console.print(f"[yellow]reward suite skipped: {results['reward']['skipped']}[/]")
+        header = {"run": str(run), "algorithm": trained.cfg.algo, "robot": trained.cfg.robot,
+                  "checkpoint": f"{trained.checkpoint.name} ({trained.step:,} env steps)",
+                  "device": str(trained.device), "domain randomisation": str(domain_rand),
+                  "observation noise": str(noise)}
+        report = write_report(out, results, header=header, run_dir=trained.checkpoint.parent.parent)
+        console.print(f"done: {report}, {out / 'eval.json'}")
+    finally:  # a run that fails before writing anything (a damaged checkpoint) leaves no empty result folder
+        for folder in created:
+            if folder.is_dir() and not any(folder.iterdir()):
+                folder.rmdir()
 
 
 @friendly

@@ -8,12 +8,14 @@ from pathlib import Path
 import typer
 
 from ufo_core.cli.common import console, friendly
+from ufo_core.errors import ConfigError
 
 
 @friendly
 def train(
-    algo: str = typer.Option("fb", "--algo", help="Registered agent (see `ufo plugins`)."),
-    robot: str = typer.Option("g1", "--robot", help="Registered robot."),
+    algo: str = typer.Option(None, "--algo", help="Registered agent (see `ufo plugins`; default: the --config "
+                                                   "file's, else fb)."),
+    robot: str = typer.Option(None, "--robot", help="Registered robot (default: the --config file's, else g1)."),
     preset: str = typer.Option(None, "--preset", help="Agent preset: tiny | 24gb | paper (default: tiny on a CPU, "
                                                       "paper with CUDA)."),
     data: Path = typer.Option(None, "--data", help="Data manifest (default: the robot's embedded synthetic motions)."),
@@ -25,7 +27,8 @@ def train(
     out: Path = typer.Option(None, "--out", help="Run folder (default: runs/<algo>-<robot>-<time>)."),
     resume: Path = typer.Option(None, "--resume", help="Continue the run in this folder from its latest checkpoint."),
     config: Path = typer.Option(None, "--config", help="Run config YAML/JSON (e.g. a run's config.yaml)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a config value: key.path=value (repeatable)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a config value: key.path=value (repeatable; with "
+                                                      "--resume, train.* keys only)."),
     nproc: int = typer.Option(None, "--nproc", min=1, help="Data-parallel processes on this host, one per GPU "
                                                             "(gloo on the CPU), launched with torchrun; see "
                                                             "docs/distributed.md for several hosts."),
@@ -37,13 +40,31 @@ def train(
     import torch
 
     from ufo_core.registry import get_registry
-    from ufo_core.train.config import RunConfig, resolve_run_config
+    from ufo_core.train.config import load_config_file, resolve_run_config
     from ufo_core.train.distributed import Distributed, launch_local
     from ufo_core.train.run_log import STEP
-    from ufo_core.train.trainer import Trainer
+    from ufo_core.train.trainer import RUN_MARKERS, Trainer
+
+    if resume is not None:
+        fixed = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,
+                 "--num-envs": num_envs, "--seed": seed, "--config": config, "--out": out}
+        given = [k for k, v in fixed.items() if v is not None]
+        given += [f"--set {s}" for s in set_ if not s.startswith("train.")]
+        if given:
+            raise ConfigError(f"--resume continues {resume} as its config.yaml says, so {', '.join(given)} would "
+                              "not apply: drop them (--env-steps and --set train.* may change), or start a new "
+                              f"run with `ufo train --config {resume / 'config.yaml'} ...`", field=given[0])
+    else:
+        named = load_config_file(config) if config is not None else {}
+        algo, robot = algo or named.get("algo", "fb"), robot or named.get("robot", "g1")
+        preset = preset or named.get("preset") or ("paper" if torch.cuda.is_available() else "tiny")
+        out = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
+        held = [n for n in RUN_MARKERS if (out / n).exists()]
+        if held and "RANK" not in os.environ:  # ranks leave it to the trainer: rank 0 may have begun writing
+            raise ConfigError(f"{out} already holds a run ({', '.join(held)}): continue it with `ufo train "
+                              f"--resume {out}`, or give a new --out (or delete this folder)", field="--out")
 
     if nproc is not None and "RANK" not in os.environ:  # the launcher: torchrun starts the ranks with our args
-        out = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"  # one folder for all
         options = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,
                    "--num-envs": num_envs, "--env-steps": env_steps, "--seed": seed, "--resume": resume,
                    "--config": config}
@@ -53,18 +74,15 @@ def train(
         raise typer.Exit(launch_local(nproc, ["train", *argv], run_dir=resume or out))
 
     if resume is not None:
-        cfg = RunConfig.load(resume / "config.yaml")
-        updates = {} if env_steps is None else {"train": cfg.train.model_copy(update={"env_steps": env_steps})}
-        cfg = cfg.model_copy(update=updates)
+        cfg = resumed_config(resume, sets=set_, env_steps=env_steps)
         run_dir = resume
     else:
         agent_cls = get_registry().agent(algo)
-        preset = preset or ("paper" if torch.cuda.is_available() else "tiny")
         flags = {"env.backend": backend, "env.num_envs": num_envs, "train.env_steps": env_steps, "train.seed": seed}
         cfg = resolve_run_config(algo=algo, robot=robot, preset=preset, presets=agent_cls.presets(),
                                  agent_config=agent_cls.Config, data=str(data.resolve()) if data else None,
                                  config_file=config, sets=set_, flags=flags)
-        run_dir = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
+        run_dir = out
     dist = Distributed.from_env(cfg.train.device, timeout_s=cfg.train.dist_timeout_s)
     run_dir = Path(dist.broadcast_object(str(run_dir)))  # rank 0's, also when each rank named its own
     agent_cls = get_registry().agent(cfg.algo)
@@ -75,6 +93,10 @@ def train(
     trainer = Trainer(cfg, run_dir, agent_cls, dist=dist)
     if resume is not None:
         exact = trainer.restore(run_dir)
+        if trainer.progress.env_steps >= cfg.train.env_steps:
+            raise ConfigError(f"{run_dir} is already at env step {trainer.progress.env_steps:,}, the total it "
+                              f"trains to ({cfg.train.env_steps:,}): give a larger --env-steps to continue it",
+                              field="--env-steps")
         say(f"resumed at env step {trainer.progress.env_steps:,}" + (
             "" if exact else " [yellow]without the replay buffer (train.checkpoint_buffer was off, or the world "
                              "size changed): the resumed run refills replay and is not identical to an "
@@ -92,3 +114,19 @@ def train(
     dist.barrier()  # the other ranks wait for rank 0's report, so that no rank tears down while another works
     dist.close()
     say(f"done: {run_dir}/metrics.csv, {run_dir}/learning_curves.png, checkpoints in {run_dir}/checkpoints")
+
+
+def resumed_config(run: Path, *, sets: list[str], env_steps: int | None):
+    """The run's own config with `--set train.*` and `--env-steps` applied (the only parts a resume may
+    change: how long and how it trains, not what), validated like a fresh one."""
+    from ufo_core.train.config import RunConfig, deep_merge, parse_override
+
+    if not (run / "config.yaml").is_file():
+        raise ConfigError(f"{run} is not a run folder: it has no config.yaml (`ufo train --out` writes one)",
+                          field="--resume")
+    data = RunConfig.load(run / "config.yaml").model_dump(mode="json")
+    for text in sets:
+        data = deep_merge(data, parse_override(text))
+    if env_steps is not None:
+        data["train"]["env_steps"] = env_steps
+    return RunConfig.from_data(data, source=run / "config.yaml")

@@ -6,6 +6,7 @@ trajectory of generalised positions from the environment or a motion clip can be
 
 from __future__ import annotations
 
+import ctypes.util
 import os
 import sys
 from pathlib import Path
@@ -25,19 +26,34 @@ class VideoError(UfoError):
     numbers and plots (`ufo eval`, `ufo prompt`) report it and go on."""
 
 
-def choose_gl() -> str:
-    """Set MUJOCO_GL for offscreen rendering unless the user did: EGL where an NVIDIA device exists, else
-    OSMesa. MuJoCo reads it when `mujoco` is first imported, so call this before anything imports mujoco
-    (the `ufo sim render` command does); it is not set globally because importing mujoco with an EGL platform
-    fails on machines without libEGL, even for work that never renders."""
-    if "MUJOCO_GL" not in os.environ:
-        if "mujoco" in sys.modules:
-            raise RuntimeError("mujoco was imported before MUJOCO_GL was chosen; set MUJOCO_GL=egl or osmesa "
-                               "in the environment, or call ufo_core.sim.video.choose_gl() first")
-        os.environ["MUJOCO_GL"] = "egl" if os.path.exists("/dev/nvidia0") else "osmesa"
-        if os.environ["MUJOCO_GL"] == "osmesa":
-            os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    return os.environ["MUJOCO_GL"]
+def offscreen_platform() -> str | None:
+    """The OpenGL platform offscreen rendering can use here, by the libraries the machine has: EGL with an
+    NVIDIA device, else OSMesa, else EGL (Mesa's renders surfaceless on the CPU), else None. Checked by library
+    name because asking PyOpenGL for a missing platform fails inside `import mujoco` itself, not at render."""
+    has_egl = ctypes.util.find_library("EGL") is not None
+    if has_egl and os.path.exists("/dev/nvidia0"):
+        return "egl"
+    if ctypes.util.find_library("OSMesa") is not None:
+        return "osmesa"
+    return "egl" if has_egl else None
+
+
+def choose_gl() -> str | None:
+    """Set MUJOCO_GL for offscreen rendering unless the user did (`offscreen_platform`); returns it, or None
+    where no platform exists (mujoco then imports as usual and a render raises VideoError). MuJoCo reads it
+    when `mujoco` is first imported, so call this before anything imports mujoco (`ufo sim render`, `ufo
+    eval` and `ufo prompt` do); it is not set globally because importing mujoco with a platform whose library
+    is missing fails, even for work that never renders."""
+    if "MUJOCO_GL" in os.environ:
+        return os.environ["MUJOCO_GL"]
+    if "mujoco" in sys.modules:
+        raise RuntimeError("mujoco was imported before MUJOCO_GL was chosen; set MUJOCO_GL=egl or osmesa "
+                           "in the environment, or call ufo_core.sim.video.choose_gl() first")
+    platform = offscreen_platform()
+    if platform is not None:
+        os.environ["MUJOCO_GL"] = platform
+        os.environ.setdefault("PYOPENGL_PLATFORM", platform)
+    return platform
 
 
 def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Path, *, fps: float,

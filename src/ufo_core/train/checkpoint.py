@@ -10,6 +10,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+from safetensors import SafetensorError
+
 from ufo_core.config import atomic_write_text
 from ufo_core.errors import UfoError
 from ufo_core.train.state_io import load_state, save_state
@@ -57,7 +59,17 @@ def resolve_checkpoint(path: Path) -> Path:
 
 
 def load_part(checkpoint: Path, name: str, device) -> Any | None:
-    """One part of a checkpoint, None when it was not saved (e.g. the replay buffer)."""
+    """One part of a checkpoint, None when it was not saved (e.g. the replay buffer). A part that cannot be
+    read (a truncated file, a disk that filled up, a file deleted by hand) is a CheckpointError that says which
+    and what else the run keeps, never a reader's traceback."""
     if not (checkpoint / f"{name}.json").is_file():
         return None
-    return load_state(checkpoint / name, device)
+    try:
+        return load_state(checkpoint / name, device)
+    except (OSError, ValueError, KeyError, SafetensorError) as exc:  # JSONDecodeError is a ValueError
+        others = [p.name for p in sorted(checkpoint.parent.glob("step_*")) if p.is_dir() and p != checkpoint]
+        hint = (f"the run also keeps {', '.join(others)}: evaluate or export that folder, or write its name into "
+                f"{checkpoint.parent / LATEST} to resume from it" if others else
+                "no other checkpoint is kept: retrain, or restore the file from a copy")
+        raise CheckpointError(f"checkpoint {checkpoint} is damaged: its {name} part cannot be read "
+                              f"({type(exc).__name__}: {exc}); {hint}") from None

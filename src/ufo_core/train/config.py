@@ -126,10 +126,17 @@ def resolve_run_config(*, algo: str, robot: str, preset: str, presets: dict[str,
     if preset not in presets:
         raise ConfigError(f"unknown preset '{preset}' for algorithm '{algo}'; choose from {sorted(presets)}",
                           field="preset")
-    data_dict: dict[str, Any] = {"algo": algo, "robot": robot, "preset": preset, "data": data}
-    data_dict = deep_merge(data_dict, presets[preset])
-    if config_file is not None:
-        data_dict = deep_merge(data_dict, load_config_file(config_file))
+    names: dict[str, Any] = {"algo": algo, "robot": robot, "preset": preset}
+    data_dict = deep_merge(names | {"data": data}, presets[preset])
+    if config_file is not None:  # the names given here win over the file's (the caller took its defaults)
+        file_data = load_config_file(config_file)
+        if file_data.get("algo", algo) != algo and file_data.get("agent"):
+            raise ConfigError(f"the file configures a '{file_data['algo']}' agent, not '{algo}': drop --algo to "
+                              f"train {file_data['algo']}, or remove the file's agent section", field="algo",
+                              source=config_file)
+        data_dict = deep_merge(data_dict, file_data) | names
+        if data is not None:
+            data_dict["data"] = data
     for text in sets:
         data_dict = deep_merge(data_dict, parse_override(text))
     for key, value in (flags or {}).items():

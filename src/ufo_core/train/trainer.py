@@ -26,7 +26,7 @@ import yaml
 
 from ufo_core.env.config import EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
-from ufo_core.errors import UfoError
+from ufo_core.errors import ConfigError, UfoError
 from ufo_core.protocols import Agent, AgentContext
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint, save_checkpoint
 from ufo_core.train.config import RunConfig
@@ -46,6 +46,8 @@ from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves, read_metr
 #: Share of the replay capacity kept for the final observations of terminated transitions, when the environment
 #: terminates episodes (env.fall_height_fraction); a quarter holds them unless most episodes end in a fall.
 TERMINAL_FRACTION = 0.25
+#: what a run folder holds once a run has written to it
+RUN_MARKERS = ("config.yaml", "metrics.csv", "checkpoints")
 
 
 class NonFiniteError(UfoError):
@@ -71,6 +73,11 @@ def load_robot_and_motions(robot_name: str, data: str | None, control_hz: float)
     if data is None:
         return robot, MotionLibrary.synthetic(robot, control_hz)
     spec, base = Manifest.read(Path(data))
+    if spec.robot not in (robot_name, robot.spec.name):  # its clips are in another robot's joint order
+        raise ConfigError(f"the manifest is for robot '{spec.robot}', and this run trains '{robot_name}': train "
+                          f"with --robot {spec.robot}, or import the data for {robot_name} (`ufo data import "
+                          f"--robot {robot_name}`, or `ufo data retarget` from {spec.robot})", field="robot",
+                          source=data)
     return robot, MotionLibrary.from_manifest(spec, base, robot, cache=MotionCache())
 
 
@@ -211,6 +218,13 @@ class Trainer:
     def run(self, *, on_row=None) -> list[dict[str, float]]:
         """Train until `train.env_steps`; returns the metric rows written by this call."""
         t, env, dev, main = self.cfg.train, self.env, self.device, self.dist.is_main
+        # A fresh run in a folder that holds one would interleave two runs' checkpoints, metrics and events
+        # (and `latest` would point at whichever wrote last).
+        held = [p.name for p in (self.run_dir / n for n in RUN_MARKERS) if p.exists()]
+        if self.dist.any_true(main and self.obs is None and bool(held)):  # rank 0 decides, all ranks raise
+            raise UfoError(f"{self.run_dir} already holds a run ({', '.join(held) or 'as rank 0 found'}): "
+                           f"continue it with `ufo train --resume {self.run_dir}`, or train into a new --out "
+                           "folder (or delete this one)")
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log = None
         if main:
