@@ -48,6 +48,10 @@ def test_resume_refuses_options_it_would_not_apply(run: Path):
     result = _ufo("train", "--resume", "run", "--env-steps", "768", "--set", "agent.lr_f=1e-3", "--robot", "h1",
                   cwd=run.parent)
     _fails(result, "--robot", "--set agent.lr_f=1e-3", "would not apply")
+    # the stored replay was built with the run's buffer size: a train key that the saved state fixes is refused
+    result = _ufo("train", "--resume", "run", "--env-steps", "768", "--set", "train.buffer_size=8192",
+                  cwd=run.parent)
+    _fails(result, "--set train.buffer_size=8192", "train.max_seconds")
 
 
 def test_resume_with_nothing_left_to_do_says_so(run: Path):

@@ -28,7 +28,7 @@ def train(
     resume: Path = typer.Option(None, "--resume", help="Continue the run in this folder from its latest checkpoint."),
     config: Path = typer.Option(None, "--config", help="Run config YAML/JSON (e.g. a run's config.yaml)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value: key.path=value (repeatable; with "
-                                                      "--resume, train.* keys only)."),
+                                                      "--resume, only how long and how it trains)."),
     nproc: int = typer.Option(None, "--nproc", min=1, help="Data-parallel processes on this host, one per GPU "
                                                             "(gloo on the CPU), launched with torchrun; see "
                                                             "docs/distributed.md for several hosts."),
@@ -40,7 +40,7 @@ def train(
     import torch
 
     from ufo_core.registry import get_registry
-    from ufo_core.train.config import load_config_file, resolve_run_config
+    from ufo_core.train.config import RESUMABLE_TRAIN_KEYS, load_config_file, resolve_run_config
     from ufo_core.train.distributed import Distributed, launch_local
     from ufo_core.train.run_log import STEP
     from ufo_core.train.trainer import RUN_MARKERS, Trainer
@@ -49,11 +49,13 @@ def train(
         fixed = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,
                  "--num-envs": num_envs, "--seed": seed, "--config": config, "--out": out}
         given = [k for k, v in fixed.items() if v is not None]
-        given += [f"--set {s}" for s in set_ if not s.startswith("train.")]
+        resumable = [f"train.{k}" for k in RESUMABLE_TRAIN_KEYS]
+        given += [f"--set {s}" for s in set_ if s.split("=", 1)[0].strip() not in resumable]
         if given:
             raise ConfigError(f"--resume continues {resume} as its config.yaml says, so {', '.join(given)} would "
-                              "not apply: drop them (--env-steps and --set train.* may change), or start a new "
-                              f"run with `ufo train --config {resume / 'config.yaml'} ...`", field=given[0])
+                              f"not apply: drop them (--env-steps may change, and --set {', '.join(resumable)}), "
+                              f"or start a new run with `ufo train --config {resume / 'config.yaml'} ...`",
+                              field=given[0])
     else:
         named = load_config_file(config) if config is not None else {}
         algo, robot = algo or named.get("algo", "fb"), robot or named.get("robot", "g1")

@@ -18,6 +18,13 @@ from ufo_core.config import StrictModel
 from ufo_core.env.config import EnvConfig
 from ufo_core.errors import ConfigError
 
+#: the `train` keys a resumed run may change: how long, how often and on what it trains, never what the saved
+#: state was built with (the stored replay's size and dtype, the seed, the update schedule, the learner's
+#: precision and compilation)
+RESUMABLE_TRAIN_KEYS = ("env_steps", "max_seconds", "log_every", "checkpoint_every", "keep_checkpoints",
+                        "eval_every", "tensorboard", "wandb", "wandb_project", "device", "gpu_memory_gb",
+                        "dist_timeout_s", "cuda_graphs", "torch_threads", "tf32")
+
 
 class TrainConfig(StrictModel):
     """The algorithm-agnostic schedule. Defaults are the reference's single-GPU numbers (dossier 1.3-1.4)."""
