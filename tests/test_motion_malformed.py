@@ -214,10 +214,12 @@ def test_headerless_csv_without_fps_asks_for_fps(tmp_path, rows, robot, cache_di
     expect_error(path, robot, cache_dir, "frame rate unknown", "--fps", "fps:", fps=None)
 
 
-def test_fps_override_out_of_range(tmp_path, rows, robot, cache_dir):
+def test_given_fps_out_of_range(tmp_path, rows, robot, cache_dir):
+    """A given rate out of range is the option's (or the manifest field's) fault, not a column of the file."""
     path = _write_rows(tmp_path / "fast.csv", rows)
-    err = expect_error(path, robot, cache_dir, "fps 5000", "outside", fps=5000.0)
-    assert err.column == "fps"
+    err = expect_error(path, robot, cache_dir, "frame rate given", "5000", "outside", "option --fps",
+                       "field `fps:`", fps=5000.0)
+    assert err.column is None and "column" not in str(err)
 
 
 def test_duplicate_time_stamps(tmp_path, rows, robot, cache_dir):

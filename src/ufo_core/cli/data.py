@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -10,6 +12,10 @@ from rich.progress import BarColumn, DownloadColumn, MofNCompleteColumn, Progres
 from rich.table import Table
 
 from ufo_core.cli.common import console, friendly, load_robot
+from ufo_core.errors import ConfigError, MotionDataError
+
+if TYPE_CHECKING:
+    from ufo_core.motion.manifest import DatasetEntry
 
 app = typer.Typer(help="Motion data: inspect, import, fetch, retarget, check.", no_args_is_help=True)
 
@@ -24,6 +30,7 @@ def inspect(files: list[Path] = typer.Argument(..., exists=True, help="Motion fi
     from ufo_core.motion.library import import_file
     from ufo_core.registry import get_registry
 
+    fps, control_hz = _rate("--fps", fps), _control_rate(control_hz)
     model = load_robot(robot)
     registry = get_registry()
     paths = _expand(files)
@@ -48,45 +55,50 @@ def import_(sources: list[str] = typer.Argument(None, help="Files, folders or gl
                                                            "named NAME=PATH or after the folder."),
             robot: str = typer.Option("g1"),
             out: Path = typer.Option(Path("manifest.yaml"), help="Manifest to write."),
-            spec: Path = typer.Option(None, help="A manifest whose `datasets` to import instead of SOURCES."),
+            spec: Path = typer.Option(None, help="A manifest whose `datasets` to import instead of SOURCES; "
+                                                 "--fps, --weight, --test-only and --control-hz override it."),
             fps: list[str] = typer.Option([], help="Frame rate for files that state none: W for every dataset, "
                                                    "or NAME=W for one (repeatable)."),
             weight: list[str] = typer.Option([], help="NAME=W mixture weight (repeatable; default 1 each)."),
             test_only: list[str] = typer.Option([], help="Dataset NAME held out from training (repeatable)."),
-            control_hz: float = typer.Option(50.0),
+            control_hz: float = typer.Option(None, help="Rate the clips are resampled to (default 50, or the "
+                                                        "--spec manifest's)."),
             report: Path = typer.Option(None, help="Folder for a Markdown/JSON/plot report of the import.")) -> None:
-    """Import motion sources for a robot: validate, resample, FK, cache; write a manifest."""
+    """Import motion sources for a robot: validate, resample, FK, cache; write a manifest.
+
+    A dataset is named in --fps, --weight and --test-only by its name or, for a single-file dataset such as
+    `walk.csv`, by the name without the suffix (`walk`) when no other dataset shares it."""
     from ufo_core.motion.cache import MotionCache
     from ufo_core.motion.library import MotionLibrary
-    from ufo_core.motion.manifest import DatasetEntry, Manifest
+    from ufo_core.motion.manifest import Manifest
     from ufo_core.motion.report import write_report
 
+    if out.is_dir():
+        raise typer.BadParameter(f"{out} is a folder; give the manifest's file name, e.g. {out / 'manifest.yaml'}",
+                                 param_hint="'--out'")
+    if control_hz is not None:
+        _control_rate(control_hz)
     model = load_robot(robot)
     if spec is not None:
-        manifest, base = Manifest.read(spec)
+        if sources:
+            raise typer.BadParameter("give SOURCES or --spec, not both")
+        read, base = Manifest.read(spec)
+        if read.robot != robot:
+            raise typer.BadParameter(f"the manifest is for robot '{read.robot}', not '{robot}'")
+        entries, hz = read.datasets, read.control_hz if control_hz is None else control_hz
+    elif not sources:
+        raise typer.BadParameter("give SOURCES or --spec")
     else:
-        if not sources:
-            raise typer.BadParameter("give SOURCES or --spec")
-        weights = dict(_pair(w) for w in weight)
-        rates = dict(_pair(f) if "=" in f else ("*", f) for f in fps)
-        entries = []
-        for arg in sources:
-            name, _, path = arg.rpartition("=") if "=" in arg else ("", "", arg)
-            name = name or Path(path.rstrip("/")).name.split("*")[0].rstrip("._-") or "data"
-            rate = rates.get(name, rates.get("*"))
-            entries.append(DatasetEntry(name=name, paths=[str(Path(path).resolve())],
-                                        fps=float(rate) if rate is not None else None,
-                                        weight=float(weights.get(name, 1.0)),
-                                        split="test" if name in test_only else "train"))
-        manifest, base = Manifest(robot=robot, control_hz=control_hz, datasets=entries), Path.cwd()
-    if manifest.robot != robot:
-        raise typer.BadParameter(f"the manifest is for robot '{manifest.robot}', not '{robot}'")
-    files = [p for d in manifest.datasets for p in d.files(base)]
+        entries, hz, base = [_source_entry(arg) for arg in sources], control_hz or 50.0, Path.cwd()
+    entries = _apply_options(entries, fps=fps, weight=weight, test_only=test_only)
+    manifest = Manifest.from_data({"robot": robot, "control_hz": hz,
+                                   "datasets": [e.model_dump() for e in entries]}, source=spec)
+    files = [p for d in manifest.datasets for p in d.files(base, spec)]
     with _progress() as progress:
         task = progress.add_task("importing", total=len(files))
         library = MotionLibrary.from_manifest(manifest, base, model, cache=MotionCache(),
                                               on_file=lambda _: progress.advance(task))
-    written = library.manifest(manifest.datasets).write(out)
+    written = library.manifest(_rebased(manifest.datasets, base, out.parent)).write(out)
     console.print(f"imported {len(library.clips)} clips from {len(files)} files; wrote {written}")
     if report is not None:
         paths = write_report(library, report, title=f"Motion import for {robot}")
@@ -138,10 +150,9 @@ def retarget(inputs: list[Path] = typer.Argument(..., exists=True, help="Motion 
     from ufo_core.motion.plausibility import Thresholds
     from ufo_core.motion.retarget_batch import check_robots, default_workers, read_sources, retarget_batch
 
+    fps, control_hz = _rate("--fps", fps), _control_rate(control_hz)
     check_robots(from_, to)
     paths = _expand(inputs)
-    if not paths:
-        raise typer.BadParameter("no motion files (.csv, .npz, .pkl) in the given inputs")
     sources = read_sources(paths, load_robot(from_), fps=fps)
     thresholds = Thresholds(max_self_penetration_m=max_self_penetration, max_median_foot_z_m=max_median_foot_z,
                             max_skating_m_s=max_skating)
@@ -190,15 +201,17 @@ def check(files: list[Path] = typer.Argument(..., exists=True, help="Motion file
     from ufo_core.motion.validate import conform
     from ufo_core.registry import get_registry
 
+    fps = _rate("--fps", fps)
     model = load_robot(robot)
     registry = get_registry()
+    paths = _expand(files)
     thresholds = Thresholds(max_limit_violation_rad=max_limit_violation, min_foot_z_m=min_foot_z,
                             max_median_foot_z_m=max_median_foot_z, max_self_penetration_m=max_self_penetration,
                             max_skating_m_s=max_skating)
     table = Table("clip", "frames", "limit viol. max (rad)", "foot z min (m)", "foot z median (m)",
                   "skating mean / p95 (m/s)", "self-pen. max (m)", "result")
     failed = 0
-    for path in _expand(files):
+    for path in paths:
         for raw in registry.motion_source_for(path).read(path, model.spec, fps=fps):
             result = measure(conform(raw, model)[0], model, thresholds)
             failed += not result.ok
@@ -212,18 +225,144 @@ def check(files: list[Path] = typer.Argument(..., exists=True, help="Motion file
         raise typer.Exit(1)
 
 
-def _pair(text: str) -> tuple[str, str]:
+def _source_entry(arg: str) -> DatasetEntry:
+    """The dataset of one SOURCES argument, NAME=PATH or PATH (named after its folder or file)."""
+    from ufo_core.motion.manifest import DatasetEntry
+
+    name, _, path = arg.rpartition("=") if "=" in arg else ("", "", arg)
+    name = name or Path(path.rstrip("/")).name.split("*")[0].rstrip("._-") or "data"
+    try:
+        return DatasetEntry.from_data({"name": name, "paths": [str(Path(path).resolve())]})
+    except ConfigError as exc:
+        raise typer.BadParameter(f"'{arg}': dataset name '{name}': {exc.message}; name it NAME=PATH with "
+                                 "letters, digits, '_', '.' and '-'", param_hint="SOURCES") from None
+
+
+def _apply_options(entries: list[DatasetEntry], *, fps: list[str], weight: list[str],
+                   test_only: list[str]) -> list[DatasetEntry]:
+    """The datasets with --fps, --weight and --test-only applied. Each names an existing dataset (see
+    `_dataset`), so a typo is an error instead of an option that silently does nothing."""
+    names = [e.name for e in entries]
+    every_rate: float | None = None
+    rates: dict[str, float] = {}
+    for text in fps:
+        if "=" in text:
+            key, value = _pair("--fps", text)
+            rates[_dataset("--fps", key, names)] = _rate("--fps", value)
+        else:
+            every_rate = _rate("--fps", text)
+    weights: dict[str, float] = {}
+    for text in weight:
+        key, value = _pair("--weight", text)
+        weights[_dataset("--weight", key, names)] = _weight(value)
+    held = {_dataset("--test-only", key, names) for key in test_only}
+    out = []
+    for e in entries:
+        update = {"fps": rates.get(e.name, every_rate), "weight": weights.get(e.name),
+                  "split": "test" if e.name in held else None}
+        out.append(e.model_copy(update={k: v for k, v in update.items() if v is not None}))
+    if (weight or test_only) and not any(e.split == "train" and e.weight > 0 for e in out):
+        raise typer.BadParameter(f"no dataset is left for training: each of {names} is held out (--test-only) or "
+                                 "has weight 0 (--weight); leave at least one in training with a weight > 0",
+                                 param_hint="'--test-only' / '--weight'")
+    return out
+
+
+def _dataset(option: str, key: str, names: list[str]) -> str:
+    """The dataset `key` names: its name, or the name less a motion-file suffix (`walk` for a single-file
+    dataset `walk.csv`) when that is unambiguous. An exact name always wins."""
+    if key in names:
+        return key
+    stems = [n for n in names if _stem(n) == key]
+    if len(stems) == 1:
+        return stems[0]
+    if stems:
+        raise typer.BadParameter(f"'{key}' may mean any of the datasets {stems}; give the full name",
+                                 param_hint=f"'{option}'")
+    raise typer.BadParameter(f"no dataset named '{key}'; the datasets are: {', '.join(names)}",
+                             param_hint=f"'{option}'")
+
+
+def _stem(name: str) -> str:
+    """A dataset name less the motion-file suffix it ends in, if any."""
+    from ufo_core.motion.files import motion_suffixes
+
+    suffix = next((s for s in motion_suffixes() if name.lower().endswith(s)), "")
+    return name[:len(name) - len(suffix)]
+
+
+def _pair(option: str, text: str) -> tuple[str, str]:
     key, sep, value = text.partition("=")
-    if not sep:
-        raise typer.BadParameter(f"expected NAME=VALUE, got '{text}'")
+    if not sep or not key:
+        raise typer.BadParameter(f"expected NAME=VALUE, got '{text}'", param_hint=f"'{option}'")
     return key, value
 
 
+def _number(text: str) -> float | None:
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if np.isfinite(value) else None
+
+
+def _rate(option: str, value: str | float | None) -> float | None:
+    """A frame rate option, checked against the range validation accepts, so that a bad one is refused as the
+    option it is, before any file is read."""
+    from ufo_core.motion.validate import MAX_FPS, MIN_FPS
+
+    if value is None:
+        return None
+    rate = _number(str(value))
+    if rate is None or not MIN_FPS <= rate <= MAX_FPS:
+        raise typer.BadParameter(f"'{value}' is not a frame rate: give frames per second in [{MIN_FPS:g}, "
+                                 f"{MAX_FPS:g}]", param_hint=f"'{option}'")
+    return rate
+
+
+def _weight(text: str) -> float:
+    value = _number(text)
+    if value is None or value < 0:
+        raise typer.BadParameter(f"'{text}' is not a mixture weight: give a finite number ≥ 0 (weights are "
+                                 "normalised over the training datasets)", param_hint="'--weight'")
+    return value
+
+
+def _control_rate(value: float) -> float:
+    if not (np.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"{value:g} is not a control rate: give a positive number of Hz (e.g. 50)",
+                                 param_hint="'--control-hz'")
+    return value
+
+
+def _rebased(entries: list[DatasetEntry], base: Path, folder: Path) -> list[DatasetEntry]:
+    """The entries with their relative paths rewritten for a manifest written to `folder`: a manifest's paths
+    are relative to its own folder, which differs from the --spec manifest's when --out is elsewhere."""
+    folder = folder.resolve()
+    if folder == base.resolve():
+        return entries
+
+    def moved(pattern: str) -> str:
+        full = Path(pattern).expanduser()
+        return pattern if full.is_absolute() else os.path.relpath(base / full, folder)
+
+    return [e.model_copy(update={"paths": [moved(p) for p in e.paths]}) for e in entries]
+
+
 def _expand(paths: list[Path]) -> list[Path]:
+    """Files as given, folders replaced by their motion files (the files a manifest takes from them). A folder
+    without any is an error: a command that looked at nothing must not read as one that found nothing wrong."""
+    from ufo_core.motion.files import motion_files_in, motion_suffixes
+
     out: list[Path] = []
     for p in paths:
-        out.extend(sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in {".csv", ".npz", ".pkl"})
-                   if p.is_dir() else [p])
+        if not p.is_dir():
+            out.append(p)
+        elif inside := motion_files_in(p):
+            out.extend(inside)
+        else:
+            raise MotionDataError(p, f"folder holds no motion files (looked for {', '.join(motion_suffixes())}, in "
+                                     "subfolders too); give motion files or a folder that holds some")
     return out
 
 

@@ -1,9 +1,9 @@
 """Content-addressed cache of imported motion files.
 
-The key hashes everything the cached arrays depend on: the file's bytes, the reader, the fps override,
-the robot spec and its MJCF, the control rate and the cache format version. An entry is one uncompressed
-NPZ written to a temporary name and renamed into place, so a failed or interrupted import never leaves a
-partial entry, and a changed input can never hit a stale one.
+The key hashes everything the cached arrays depend on: the file's bytes, the reader, the fps given for files
+that state none, the robot spec and its MJCF, the control rate and the cache format version. An entry is one
+uncompressed NPZ written to a temporary name and renamed into place, so a failed or interrupted import never
+leaves a partial entry, and a changed input can never hit a stale one.
 """
 
 from __future__ import annotations
@@ -52,8 +52,10 @@ def robot_fingerprint(robot: RobotModel) -> str:
 
 
 def cache_key(file_digest: str, reader: str, fps: float | None, robot_digest: str, control_hz: float) -> str:
-    parts = [f"v{formats.FORMAT_VERSIONS['motion-cache']}", file_digest, reader, repr(fps), robot_digest,
-             repr(float(control_hz))]
+    # The rate is tagged as a fallback: before, a given rate overrode the file's own, so entries keyed by the
+    # bare rate may hold a clip at the wrong rate and must never be hit again.
+    parts = [f"v{formats.FORMAT_VERSIONS['motion-cache']}", file_digest, reader, f"fallback-fps={fps!r}",
+             robot_digest, repr(float(control_hz))]
     return hashlib.sha256("|".join(parts).encode()).hexdigest()
 
 

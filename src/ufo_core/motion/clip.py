@@ -18,6 +18,10 @@ from ufo_core import rotations
 class RawMotion:
     """Arrays as a reader found them, before validation.
 
+    `fps` is the frame rate the file itself states (an fps field; a time column goes in `time`), None when it
+    states none. `given_fps` is the rate the caller gave (`--fps`, a manifest's `fps:`): it is only a fallback
+    for files that state none, and validation refuses it when it contradicts the file's own rate, because a
+    clip played at the wrong rate is wrong in every velocity without looking wrong.
     `joint_names` is None when the file has no names (columns are then in the robot's control order).
     `rows` holds the 1-based file row of each frame for text formats (None for binary ones); `labels` maps
     each array to per-column labels so validation errors can name the offending column.
@@ -30,6 +34,7 @@ class RawMotion:
     joint_pos: np.ndarray
     fps: float | None
     joint_names: list[str] | None = None
+    given_fps: float | None = None
     time: np.ndarray | None = None
     rows: np.ndarray | None = None
     labels: dict[str, list[str]] = field(default_factory=dict)

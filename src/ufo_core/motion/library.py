@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ufo_core import __version__
+from ufo_core.errors import ConfigError
 from ufo_core.motion.cache import (
     ImportedClip,
     MotionCache,
@@ -91,7 +92,7 @@ class MotionLibrary:
         from ufo_core.registry import get_registry
 
         registry = get_registry()
-        files = [(entry, path) for entry in manifest.datasets for path in entry.files(base)]
+        files = [(entry, path) for entry in manifest.datasets for path in entry.files(base, manifest.source)]
         clips: list[LibraryClip] = []
         for entry, path in files:
             source = registry.motion_source_for(path, entry.format)
@@ -100,6 +101,7 @@ class MotionLibrary:
             clips.extend(_library_clip(entry, path, digest, key, c) for c in imported)
             if on_file:
                 on_file(path)
+        _check_training_clips(manifest, clips)
         return cls(robot, manifest.control_hz, clips, manifest.train_weights())
 
     @classmethod
@@ -132,6 +134,25 @@ class MotionLibrary:
         names = list(weights) if weights is not None else sorted({c.dataset for c in clips})
         share = [weights[n] for n in names] if weights is not None else [1.0] * len(names)
         return get_registry().sampler(sampler)([names.index(c.dataset) for c in clips], share, seed=seed)
+
+
+def _check_training_clips(manifest: Manifest, clips: list[LibraryClip]) -> None:
+    """Every training dataset with a weight must keep a training clip: otherwise the sampler would hand its
+    share to the other datasets (or have nothing to draw), and the fixed ratio the manifest asks for would
+    silently not hold."""
+    for entry in manifest.datasets:
+        if entry.split != "train" or entry.weight <= 0:
+            continue
+        own = [c for c in clips if c.dataset == entry.name]
+        if not own:
+            raise ConfigError(f"dataset '{entry.name}' has weight {entry.weight:g} but its files hold no clips; "
+                              "give it motion files, or remove it", field=f"datasets.{entry.name}.paths",
+                              source=manifest.source)
+        if not any(c.split == "train" for c in own):
+            raise ConfigError(f"dataset '{entry.name}' has weight {entry.weight:g} but no training clip: its "
+                              f"test_clips {entry.test_clips} hold out all {len(own)} of its clips. Narrow "
+                              "test_clips, or set `split: test` to hold the whole dataset out (its weight then "
+                              "does not count)", field=f"datasets.{entry.name}.test_clips", source=manifest.source)
 
 
 def _library_clip(entry: DatasetEntry, path: Path, digest: str, key: str, data: ImportedClip) -> LibraryClip:

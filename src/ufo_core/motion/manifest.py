@@ -9,27 +9,30 @@ from __future__ import annotations
 import fnmatch
 import glob
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import yaml
-from pydantic import Field, model_validator
+from pydantic import Field, PrivateAttr, model_validator
 
 from ufo_core import formats
 from ufo_core.config import StrictModel, atomic_write_text
 from ufo_core.errors import ConfigError
+from ufo_core.motion.files import motion_files_in, motion_suffixes
+from ufo_core.motion.validate import MAX_FPS, MIN_FPS
 
 
 class DatasetEntry(StrictModel):
     """One source: files, folders or glob patterns of one format, at one mixture weight.
 
     `split: test` holds a whole source out of training (e.g. g1_moves held out from LAFAN1 training);
-    `test_clips` holds out the clips whose names match any of these patterns.
+    `test_clips` holds out the clips whose names match any of these patterns. `fps` is the rate of the files
+    that state none; a file that states its own must agree with it.
     """
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
     paths: list[str] = Field(min_length=1)
     format: str = "auto"
-    fps: float | None = Field(default=None, gt=0)
+    fps: float | None = Field(default=None, ge=MIN_FPS, le=MAX_FPS)
     weight: float = Field(default=1.0, ge=0, allow_inf_nan=False)
     split: Literal["train", "test"] = "train"
     test_clips: list[str] = []
@@ -39,20 +42,31 @@ class DatasetEntry(StrictModel):
             return "test"
         return "train"
 
-    def files(self, base: Path) -> list[Path]:
-        """Every file the entry names, sorted; folders are searched recursively for motion files."""
+    def files(self, base: Path, source: Path | None = None) -> list[Path]:
+        """Every file the entry names, sorted; folders are searched recursively for motion files.
+
+        A path that names nothing is an error, a folder without motion files too: a source that silently
+        contributed no clips would hand its share of the mixture to the others. `source` is the manifest
+        file, named in the error.
+        """
         found: list[Path] = []
         for pattern in self.paths:
             full = Path(pattern).expanduser()
             full = full if full.is_absolute() else base / full
             if full.is_dir():
-                found.extend(sorted(p for p in full.rglob("*") if p.is_file() and not p.name.startswith(".")
-                                    and p.suffix.lower() in {".csv", ".npz", ".pkl", ".pickle"}))
+                inside = motion_files_in(full)
+                if not inside:
+                    raise ConfigError(f"dataset '{self.name}': folder {full} holds no motion files (looked for "
+                                      f"{', '.join(motion_suffixes())}, in subfolders too); add its motion files, "
+                                      "or remove the folder from the dataset (or the dataset)",
+                                      field=f"datasets.{self.name}.paths", source=source)
+                found.extend(inside)
             else:
                 matches = sorted(Path(p) for p in glob.glob(str(full)))
                 if not matches:
-                    raise ConfigError(f"'{pattern}' matches no file (looked in {full.parent})",
-                                      field=f"datasets.{self.name}.paths")
+                    raise ConfigError(f"dataset '{self.name}': '{pattern}' matches no file (looked in "
+                                      f"{full.parent}); paths are relative to the manifest's folder",
+                                      field=f"datasets.{self.name}.paths", source=source)
                 found.extend(matches)
         return found
 
@@ -73,6 +87,9 @@ class ClipRecord(StrictModel):
 
 
 class Manifest(StrictModel):
+    """Datasets of one robot at one control rate. `source` is the file it was read from (None when built in
+    memory), so that errors found later, when its clips are imported, can name it."""
+
     format: Literal["manifest"] = "manifest"
     format_version: int = formats.FORMAT_VERSIONS["manifest"]
     ufo_version: str = ""
@@ -80,6 +97,7 @@ class Manifest(StrictModel):
     control_hz: float = Field(default=50.0, gt=0)
     datasets: list[DatasetEntry] = Field(min_length=1)
     clips: list[ClipRecord] = []
+    _source: Path | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _check(self) -> Manifest:
@@ -87,8 +105,25 @@ class Manifest(StrictModel):
         if len(set(names)) != len(names):
             raise ValueError(f"dataset names must be unique: {names}")
         if not any(d.split == "train" and d.weight > 0 for d in self.datasets):
-            raise ValueError("no training dataset with a positive weight")
+            raise ValueError("no training dataset with a positive weight: give at least one dataset "
+                             "`split: train` (the default) and a weight > 0")
         return self
+
+    def __eq__(self, other: object) -> bool:
+        """Manifests with the same content are equal, wherever each was read from."""
+        if not isinstance(other, Manifest):
+            return NotImplemented
+        return self.model_dump() == other.model_dump()
+
+    @property
+    def source(self) -> Path | None:
+        return self._source
+
+    @classmethod
+    def from_data(cls, data: Any, *, source: str | Path | None = None) -> Manifest:
+        manifest = super().from_data(data, source=source)
+        manifest._source = Path(source) if source is not None else None
+        return manifest
 
     @classmethod
     def read(cls, path: str | Path) -> tuple[Manifest, Path]:

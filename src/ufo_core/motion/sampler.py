@@ -12,6 +12,14 @@ from typing import ClassVar
 
 import numpy as np
 
+from ufo_core.errors import UfoError
+
+
+class SamplerError(UfoError, ValueError):
+    """The clips and dataset weights leave nothing to draw, or a saved state does not fit. A UfoError, so a
+    command reports it as bad input without a traceback; a ValueError, as it was before, for callers that
+    catch that."""
+
 
 class FixedRatioSampler:
     name: ClassVar[str] = "fixed-ratio"
@@ -20,15 +28,17 @@ class FixedRatioSampler:
         self.clip_dataset = np.asarray(clip_dataset, dtype=int)
         weights = np.asarray(dataset_weights, dtype=float)
         if weights.ndim != 1 or np.any(~np.isfinite(weights)) or np.any(weights < 0):
-            raise ValueError(f"dataset weights must be finite and ≥ 0, got {dataset_weights}")
+            raise SamplerError(f"dataset weights must be finite and ≥ 0, got {dataset_weights}")
         if self.clip_dataset.size == 0:
-            raise ValueError("no clips to sample from")
+            raise SamplerError("no clips to sample from: the selection of clips is empty (for training: every "
+                               "clip is held out by the manifest's `split: test` or `test_clips`)")
         if self.clip_dataset.min() < 0 or self.clip_dataset.max() >= len(weights):
-            raise ValueError("clip_dataset indices must index dataset_weights")
+            raise SamplerError("clip_dataset indices must index dataset_weights")
         present = np.bincount(self.clip_dataset, minlength=len(weights)) > 0
         weights = np.where(present, weights, 0.0)  # a dataset without clips cannot be drawn
         if weights.sum() <= 0:
-            raise ValueError("every dataset that has clips has weight 0")
+            raise SamplerError("every dataset that has clips has weight 0: give one of them a weight > 0 in the "
+                               "manifest")
         self.dataset_weights = weights / weights.sum()
         self.priorities = np.ones(self.clip_dataset.size)
         self._members = [np.flatnonzero(self.clip_dataset == d) for d in range(len(weights))]
@@ -55,8 +65,8 @@ class FixedRatioSampler:
 
     def load_state_dict(self, state: dict) -> None:
         if state["priorities"].shape != self.priorities.shape:
-            raise ValueError(f"sampler state has {state['priorities'].size} clip priorities, this library has "
-                             f"{self.priorities.size} clips: resume with the run's own data")
+            raise SamplerError(f"sampler state has {state['priorities'].size} clip priorities, this library has "
+                               f"{self.priorities.size} clips: resume with the run's own data")
         self.priorities = np.asarray(state["priorities"], dtype=float).copy()
         self._rng.bit_generator.state = state["rng"]
 

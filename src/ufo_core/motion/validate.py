@@ -1,8 +1,9 @@
 """Turn a reader's RawMotion into a MotionClip for a robot, or fail with an error naming file, row, column.
 
 Checks: shapes and frame count, joint names against the RobotSpec (aliases allowed, nothing missing or
-extra), joint count when the file has no names, finite values, quaternion norms, fps (given or from time
-stamps, which must strictly increase), and root height. Joint-limit violations are measured, not refused:
+extra), joint count when the file has no names, finite values, quaternion norms, fps (the file's own, from an fps
+field or time stamps, which must strictly increase; a given rate only for files that state none, and refused
+when it contradicts the file's), and root height. Joint-limit violations are measured, not refused:
 retargeted data often grazes limits and the simulator clamps anyway.
 """
 
@@ -19,6 +20,9 @@ from ufo_core.robot.model import RobotModel
 
 QUAT_NORM_TOLERANCE = 0.05  # text files round quaternions; a wrong column order is off by far more
 MIN_FPS, MAX_FPS = 1.0, 1000.0
+# A given frame rate within this fraction of the file's own agrees with it (29.97 for 30, time stamps rounded
+# to 0.1 ms); common rates (24, 25, 30, 50, 60, 100, 120) are at least 4 % apart.
+FPS_TOLERANCE = 0.01
 # A root whose highest point in the clip is below this fraction of the standing height, or whose median is
 # above this multiple of it, is most likely in other units or of another robot.
 ROOT_HEIGHT_MIN_FRACTION, ROOT_HEIGHT_MAX_FACTOR = 0.25, 3.0
@@ -102,6 +106,36 @@ def _reorder_joints(raw: RawMotion, robot: RobotModel) -> np.ndarray:
 
 
 def _fps(raw: RawMotion) -> float:
+    """The clip's frame rate: the file's own (fps field, else time stamps) when it states one, else the rate
+    given for it. A given rate that contradicts the file's is refused rather than applied: it would silently
+    rescale every velocity, and a rate a file records is the rate it was captured or exported at."""
+    given = raw.given_fps
+    if given is not None and not (np.isfinite(given) and MIN_FPS <= given <= MAX_FPS):
+        raise MotionDataError(raw.path, f"the frame rate given for this file ({given:g}: option --fps, or field "
+                                        f"`fps:` of its dataset in the manifest) is outside [{MIN_FPS:g}, "
+                                        f"{MAX_FPS:g}]")
+    stated = _stated_fps(raw)
+    if stated is None:
+        if given is None:
+            raise MotionDataError(raw.path, "frame rate unknown: the file has no time column or fps field; give it "
+                                            "(--fps, or `fps:` for this dataset in the manifest)")
+        return float(given)
+    fps, origin = stated
+    if not (np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
+        if origin == "time":
+            raise MotionDataError(raw.path, f"time stamps give {fps:g} fps (median step), outside [{MIN_FPS:g}, "
+                                            f"{MAX_FPS:g}]: are they in seconds?", column="time")
+        raise MotionDataError(raw.path, f"field 'fps' of the file is {fps:g}, outside [{MIN_FPS:g}, {MAX_FPS:g}]")
+    if given is not None and abs(given - fps) > FPS_TOLERANCE * fps:
+        what = "its time stamps give" if origin == "time" else "its field 'fps' states"
+        raise MotionDataError(raw.path, f"{what} {fps:g} fps, but {given:g} fps was given (option --fps, or field "
+                                        "`fps:` of its dataset in the manifest). A file's own rate is used when it "
+                                        "states one: drop the given rate, or correct the file")
+    return float(fps)
+
+
+def _stated_fps(raw: RawMotion) -> tuple[float, str] | None:
+    """(rate, "fps" or "time") the file states: its fps field, else its time stamps; None when it states none."""
     if raw.time is not None:
         dt = np.diff(raw.time)
         bad = np.flatnonzero(~(dt > 0))
@@ -109,15 +143,11 @@ def _fps(raw: RawMotion) -> float:
             row, _ = raw.where("time", int(bad[0]) + 1, 0)
             raise MotionDataError(raw.path, f"time stamps must strictly increase; {raw.time[bad[0] + 1]} follows "
                                             f"{raw.time[bad[0]]}", row=row, column="time")
-        fps = raw.fps if raw.fps is not None else 1.0 / float(np.median(dt))
-    elif raw.fps is None:
-        raise MotionDataError(raw.path, "frame rate unknown: the file has no time column or fps field; give it "
-                                        "(--fps, or `fps:` for this dataset in the manifest)")
-    else:
-        fps = raw.fps
-    if not (np.isfinite(fps) and MIN_FPS <= fps <= MAX_FPS):
-        raise MotionDataError(raw.path, f"fps {fps} outside [{MIN_FPS}, {MAX_FPS}]", column="fps")
-    return float(fps)
+    if raw.fps is not None:
+        return float(raw.fps), "fps"
+    if raw.time is not None:
+        return 1.0 / float(np.median(dt)), "time"
+    return None
 
 
 def measure(clip: MotionClip, robot: RobotModel) -> ClipReport:

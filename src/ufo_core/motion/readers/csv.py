@@ -48,7 +48,7 @@ class CsvSource:
             name=path.stem, path=path,
             root_pos=table[:, layout["root_pos"]], root_quat=table[:, layout["root_quat"]],
             joint_pos=table[:, layout["joints"]], joint_names=layout["joint_names"],
-            fps=fps, time=time, rows=rows,
+            fps=None, given_fps=fps, time=time, rows=rows,
             labels={"root_pos": [labels[i] for i in layout["root_pos"]],
                     "root_quat": [labels[i] for i in layout["root_quat"]],
                     "joint_pos": [labels[i] for i in layout["joints"]]},

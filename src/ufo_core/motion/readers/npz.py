@@ -42,8 +42,9 @@ class NpzSource:
         names = [str(n) for n in arrays["joint_names"]] if "joint_names" in arrays else None
         file_fps = float(np.asarray(arrays["fps"]).reshape(-1)[0]) if "fps" in arrays else None
         time = np.asarray(arrays["time"], dtype=np.float64) if "time" in arrays else None
+        # the file's own rate and the caller's are kept apart: validation decides which holds (the file's)
         return [RawMotion(name=path.stem, path=path, root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos,
-                          fps=fps if fps is not None else file_fps, joint_names=names, time=time)]
+                          fps=file_fps, given_fps=fps, joint_names=names, time=time)]
 
 
 def _load(path: Path) -> dict[str, np.ndarray]:

@@ -59,9 +59,8 @@ def _array(path: Path, record: dict, key: str, ndim: int) -> np.ndarray:
     return value.astype(np.float64)
 
 
-def _fps(record: dict, override: float | None) -> float | None:
-    if override is not None:
-        return override
+def _stated_fps(record: dict) -> float | None:
+    """The record's own `fps`; the caller's rate is kept apart (`RawMotion.given_fps`) and checked against it."""
     value = record.get("fps")
     return None if value is None else float(np.asarray(value).reshape(-1)[0])
 
@@ -73,13 +72,13 @@ def _mimickit(path: Path, name: str, record: dict[str, Any], fps: float | None) 
                                     "plus the joints", column="frames")
     return RawMotion(name=name, path=path, root_pos=frames[:, :3],
                      root_quat=rotations.from_axis_angle(frames[:, 3:6]), joint_pos=frames[:, 6:],
-                     fps=_fps(record, fps))
+                     fps=_stated_fps(record), given_fps=fps)
 
 
 def _gmr(path: Path, name: str, record: dict[str, Any], fps: float | None) -> RawMotion:
     return RawMotion(name=name, path=path, root_pos=_array(path, record, "root_pos", 2),
                      root_quat=rotations.xyzw_to_wxyz(_array(path, record, "root_rot", 2)),
-                     joint_pos=_array(path, record, "dof_pos", 2), fps=_fps(record, fps))
+                     joint_pos=_array(path, record, "dof_pos", 2), fps=_stated_fps(record), given_fps=fps)
 
 
 def _ufo_record(path: Path, name: str, record: dict[str, Any], fps: float | None) -> RawMotion:
@@ -89,5 +88,5 @@ def _ufo_record(path: Path, name: str, record: dict[str, Any], fps: float | None
         quat = rotations.from_axis_angle(_array(path, record, "pose_aa", 3)[:, 0])
     names = record.get("joint_names")
     return RawMotion(name=name, path=path, root_pos=_array(path, record, "root_trans_offset", 2), root_quat=quat,
-                     joint_pos=_array(path, record, "dof_pos", 2), fps=_fps(record, fps),
+                     joint_pos=_array(path, record, "dof_pos", 2), fps=_stated_fps(record), given_fps=fps,
                      joint_names=[str(n) for n in names] if names is not None else None)
