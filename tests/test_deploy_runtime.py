@@ -36,6 +36,7 @@ from ufo_core.deploy.contract import CONTRACT_FILE, Contract
 from ufo_core.deploy.encoder_node import FrameEncoder, load_encoder
 from ufo_core.deploy.keyboard import Keyboard
 from ufo_core.deploy.link import Publisher, context
+from ufo_core.deploy.motion_file import read_frames, read_poses
 from ufo_core.deploy.node import Graph, Timing
 from ufo_core.deploy.observation import ObservationBuilder, body_terms
 from ufo_core.deploy.policy_node import PolicyNode, load_policy
@@ -44,7 +45,7 @@ from ufo_core.deploy.robot_model import DeployModel
 from ufo_core.deploy.runtime import DeployConfig, Runtime, StartupError, Supervisor, build_nodes
 from ufo_core.deploy.safety import Mode, SafetyLimits, check_command
 from ufo_core.deploy.sim_robot import SimRobot
-from ufo_core.deploy.source import goal_frames, motion_frames, read_frames
+from ufo_core.deploy.source import goal_frames, motion_frames
 from ufo_core.deploy.wire import HEADER_SIZE, MsgType, decode
 from ufo_core.eval.trained import TrainedRun
 from ufo_core.export.run import export_run
@@ -105,7 +106,9 @@ def deploy_setup(tmp_path_factory: pytest.TempPathFactory) -> SimpleNamespace:
         root_pos = np.stack([0.1 * t, 0 * t, 0.78 + 0.02 * np.sin(t)], axis=1)
         yaw = 0.2 * t
         root_quat = np.stack([np.cos(yaw / 2), 0 * t, 0 * t, np.sin(yaw / 2)], axis=1)
-        np.savez(root / "motion.npz", root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos, fps=50.0)
+        # a RobotState NPZ as training reads it: quaternion x y z w, joints as dof_pos
+        np.savez(root / "motion.npz", root_pos=root_pos, root_quat=root_quat[:, [1, 2, 3, 0]], dof_pos=joint_pos,
+                 fps=50.0)
         built.write_text(str(export))
     export = Path(built.read_text())
     return SimpleNamespace(root=root, run=root / "run", export=export, contract=Contract.read(export / CONTRACT_FILE),
@@ -226,8 +229,8 @@ def test_goal_poses_end_to_end_in_lockstep(setup):
     c, steps, hold = setup.contract, 60, 0.4
     default = np.asarray(c.robot.default_pos)
     goals = setup.root / "goals.npz"
-    np.savez(goals, root_pos=[[0.0, 0.0, 0.78], [0.0, 0.0, 0.74]], root_quat=[[1.0, 0, 0, 0]] * 2,
-             joint_pos=[default, default + 0.2 * np.linspace(-1, 1, len(default))], fps=50.0)
+    np.savez(goals, root_pos=[[0.0, 0.0, 0.78], [0.0, 0.0, 0.74]], root_quat=[[0.0, 0, 0, 1]] * 2,  # x y z w
+             dof_pos=[default, default + 0.2 * np.linspace(-1, 1, len(default))])
     graph = free_graph()
     cfg = DeployConfig(export=setup.export, model=setup.model, source=f"goal:{goals}", graph=graph,
                        timing=Timing(lockstep=True, timeout_s=5.0, max_age_s=5.0, lockstep_timeout_s=30.0),
@@ -249,7 +252,7 @@ def test_goal_poses_end_to_end_in_lockstep(setup):
     assert all(n.faults.summary() == {} for n in nodes), [n.faults.summary() for n in nodes]
     assert len(robot.backend.received) >= steps and all(t is not None for _, t in robot.backend.received)
     f32 = lambda x: np.asarray(x, dtype=np.float32).astype(np.float64)  # noqa: E731
-    frames = goal_frames(*read_frames(goals, c)[:3], c.control.control_hz, hold)
+    frames = goal_frames(*read_poses(goals, c), c.control.control_hz, hold)
     encode = FrameEncoder(c, DeployModel(setup.model, c), load_encoder(setup.export))
     expected = {k: f32(encode([f32(a) for a in frames.row(min(k, len(frames) - 1))])) for k in latents if k < steps}
     assert len(expected) >= steps - 5  # the spy may join after the first steps

@@ -9,9 +9,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from ufo_core.deploy.contract import RobotContract
+from ufo_core.deploy.motion_file import read_frames
 from ufo_core.deploy.safety import SafetyLimits, check_command
-from ufo_core.deploy.source import SourceError, goal_frames, motion_frames, read_frames
+from ufo_core.deploy.source import goal_frames, motion_frames
 from ufo_core.deploy.wire import HEADER_SIZE, WIRE_VERSION, MsgType, WireError, decode, encode
+from ufo_core.errors import MotionDataError
 
 
 def test_round_trip_of_arrays_and_text():
@@ -64,12 +67,14 @@ def test_safety_check_refuses_what_must_not_be_sent():
 
 
 def test_motion_files_csv_and_npz(tmp_path):
-    contract = SimpleNamespace(robot=SimpleNamespace(joint_names=("a", "b"), name="toy"))
+    toy = RobotContract(name="toy", joint_names=("a", "b"), kp=(1.0, 1.0), kd=(0.1, 0.1), default_pos=(0.0, 0.0),
+                        effort_limit=(1.0, 1.0))
+    contract = SimpleNamespace(robot=toy)  # the reader needs the contract's robot only
     t = np.arange(11) / 10.0
     rows = np.column_stack([t, 0 * t, 0 * t + 1, np.cos(t / 2), 0 * t, 0 * t, np.sin(t / 2), 2 * t, -t])
-    csv = tmp_path / "m.csv"
-    np.savetxt(csv, rows, delimiter=",", header="root_x,root_y,root_z,root_qw,root_qx,root_qy,root_qz,b,a",
-               comments="")
+    csv = tmp_path / "m.csv"  # training's CSV header; named columns may come in any order
+    np.savetxt(csv, rows, delimiter=",", comments="",
+               header="root_pos_x,root_pos_y,root_pos_z,root_quat_w,root_quat_x,root_quat_y,root_quat_z,b,a")
     root_pos, root_quat, joint_pos, fps = read_frames(csv, contract, fps=10.0)
     np.testing.assert_allclose(joint_pos[:, 0], -t)  # reordered to the contract's joints
     frames = motion_frames(root_pos, root_quat, joint_pos, fps, 50.0)
@@ -79,6 +84,6 @@ def test_motion_files_csv_and_npz(tmp_path):
     goals = goal_frames(root_pos[:2], root_quat[:2], joint_pos[:2], 50.0, 0.1)
     assert len(goals) == 10 and not goals.joint_vel.any()
     npz = tmp_path / "m.npz"
-    np.savez(npz, root_pos=root_pos, root_quat=root_quat, joint_pos=joint_pos[:, :1])
-    with pytest.raises(SourceError, match="1 columns"):
+    np.savez(npz, root_pos=root_pos, root_quat=root_quat[:, [1, 2, 3, 0]], dof_pos=joint_pos[:, :1])
+    with pytest.raises(MotionDataError, match="has 1 joint columns but robot 'toy' has 2"):
         read_frames(npz, contract, fps=10.0)

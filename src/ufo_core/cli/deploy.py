@@ -41,8 +41,9 @@ def deploy(
     interface: str = typer.Option(None, "--interface", help="unitree: the network interface on the robot's "
                                                             "network (e.g. enp2s0); sim over DDS: loopback."),
     dds_domain: int = typer.Option(0, "--dds-domain", help="DDS domain id (Unitree's robots use 0)."),
-    source: str = typer.Option(..., "--source", help="file:MOTION (.npz/.csv), goal:POSES (.npz/.csv) or "
-                                                     "teleop:ADDRESS (a ZeroMQ endpoint publishing FRAME messages)."),
+    source: str = typer.Option(..., "--source", help="file:MOTION or goal:POSES (a motion file as training reads "
+                                                     "it: .csv, .npz, .pkl; docs/deploy.md) or teleop:ADDRESS (a "
+                                                     "ZeroMQ endpoint publishing FRAME messages)."),
     robot_model: Path = typer.Option(None, "--robot-model", help=f"Deploy model bundle (default: EXPORT/{MODEL_FILE}"
                                                                  "; written from the robot spec when missing)."),
     write_model: bool = typer.Option(False, "--write-model", help="(Re)write the deploy model bundle from the "
@@ -55,7 +56,8 @@ def deploy(
                                                                          "target between two commands (rad)."),
     limit_margin: float = typer.Option(None, "--limit-margin", help="Accept targets only within the joint range "
                                                                     "± this (rad; default: the policy's reach)."),
-    fps: float = typer.Option(None, "--fps", help="Frame rate of a CSV motion or goal file."),
+    fps: float = typer.Option(None, "--fps", help="Frame rate of a motion file that states none (a CSV without "
+                                                  "time column); refused if the file states another."),
     goal_hold: float = typer.Option(3.0, "--goal-hold", help="Seconds each goal pose is held."),
     loop: bool = typer.Option(False, "--loop", help="Loop the motion file instead of holding its last frame."),
 ) -> None:

@@ -28,6 +28,7 @@ import numpy as np
 
 from ufo_core.errors import UfoError
 from ufo_core.formats import FORMAT_VERSIONS
+from ufo_core.joint_names import canonical_joint_name
 
 FORMAT = "export"
 CONTRACT_FILE = "contract.json"
@@ -76,6 +77,15 @@ class RobotContract:
     kd: tuple[float, ...]  # PD damping (N·m·s/rad)
     default_pos: tuple[float, ...]  # q_default (rad)
     effort_limit: tuple[float, ...]  # PD torques are clamped to ± this (N·m)
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.joint_names)
+
+    def canonical_joint_name(self, name: str) -> str | None:
+        """The joint a motion file's name means, matched as training matches it (the spec's aliases are not in
+        the contract, so a file must use the robot's names, in any case, with or without `_joint`)."""
+        return canonical_joint_name(name, self.joint_names)
 
 
 @dataclass(frozen=True)

@@ -24,8 +24,12 @@ import numpy as np
 from ufo_core.deploy.faults import FaultLog
 from ufo_core.deploy.link import Publisher
 from ufo_core.deploy.wire import MsgType
+from ufo_core.errors import UfoError
 
 STATUS_EVERY_S = 0.5
+#: Room for a node's phase text in shared memory: a set-up error carries paths, a library's own message and the
+#: fix at its end, which a short buffer would cut off.
+PHASE_BYTES = 4096
 
 
 class StopEvent(Protocol):
@@ -66,7 +70,7 @@ class Startup:
 
     def __init__(self, ctx: Any, go: Any):
         self.ready, self.go = ctx.Event(), go
-        self.phase = ctx.Array("c", 300)
+        self.phase = ctx.Array("c", PHASE_BYTES)
 
     def say(self, text: str) -> None:
         self.phase.value = text.encode()[: len(self.phase) - 1]
@@ -104,7 +108,14 @@ class Node:
             startup.say("setting up")
             try:
                 self.setup()
-            except BaseException as exc:
+            except UfoError as exc:
+                # Bad input (a truncated ONNX file, a robot that does not answer): the message says what to fix
+                # and the runtime's error names this node with it. Re-raising would print the traceback of the
+                # node's process before that error; SystemExit ends a process with exit code 1 and a thread
+                # silently, both without one.
+                startup.say(f"failed to set up: {type(exc).__name__}: {exc}")
+                raise SystemExit(1) from None
+            except BaseException as exc:  # a bug: its traceback is what the report needs
                 startup.say(f"failed to set up: {type(exc).__name__}: {exc}")
                 raise
             set_up = True

@@ -74,6 +74,12 @@ class DeployModel:
             self.bodies.append((body, None if offset is None else np.asarray(offset, dtype=np.float64)))
         self._data = mujoco.MjData(m)
 
+    @property
+    def standing_height(self) -> float:
+        """The robot spec's standing height (m): the bundle's default pose has the root there. Motion files
+        are checked against it as training checks them (a clip in centimetres, or of another robot)."""
+        return float(self.default_qpos[2])
+
     def body_arrays(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """World-frame (pos, quat, linear velocity at the point, angular velocity) of the contract's bodies
         from `data` after a velocity-stage forward pass, as the training backend reads them."""

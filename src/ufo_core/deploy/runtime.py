@@ -30,13 +30,14 @@ from typing import Any
 from ufo_core.deploy.contract import CONTRACT_FILE, Contract
 from ufo_core.deploy.encoder_node import EncoderNode, load_encoder
 from ufo_core.deploy.link import Publisher, Subscriber
+from ufo_core.deploy.motion_file import read_frames, read_poses
 from ufo_core.deploy.node import Graph, Node, Startup, Timing
 from ufo_core.deploy.policy_node import PolicyNode, load_policy
 from ufo_core.deploy.robot_model import DeployModel
 from ufo_core.deploy.robot_node import RobotNode
 from ufo_core.deploy.safety import SafetyLimits
 from ufo_core.deploy.sim_robot import Backend, SimRobot
-from ufo_core.deploy.source import SourceError, SourceNode, goal_frames, motion_frames, read_frames
+from ufo_core.deploy.source import SourceError, SourceNode, goal_frames, motion_frames
 from ufo_core.deploy.wire import MsgType
 from ufo_core.errors import UfoError
 
@@ -61,7 +62,7 @@ class DeployConfig:
     timing: Timing = field(default_factory=Timing)
     max_step: float = MAX_TARGET_STEP
     limit_margin: float | None = None
-    fps: float | None = None  # of a CSV motion file
+    fps: float | None = None  # of a motion file that states no rate of its own (--fps)
     goal_hold_s: float = 3.0
     loop: bool = False
     record: bool = False  # the sim robot keeps what it receives (tests)
@@ -108,10 +109,11 @@ def build_nodes(cfg: DeployConfig) -> list[Node]:
     hz = contract.control.control_hz
     if kind == "teleop":
         source = SourceNode(cfg.graph, cfg.timing, teleop=arg, n_joints=len(contract.robot.joint_names))
-    elif kind in ("file", "goal"):
-        root_pos, root_quat, joint_pos, fps = read_frames(arg, contract, fps=cfg.fps)
-        frames = (motion_frames(root_pos, root_quat, joint_pos, fps, hz) if kind == "file"
-                  else goal_frames(root_pos, root_quat, joint_pos, hz, cfg.goal_hold_s))
+    elif kind == "file":
+        clip = read_frames(arg, contract, fps=cfg.fps, standing_height=model.standing_height)
+        source = SourceNode(cfg.graph, cfg.timing, frames=motion_frames(*clip, hz), loop=cfg.loop)
+    elif kind == "goal":
+        frames = goal_frames(*read_poses(arg, contract), hz, cfg.goal_hold_s)
         source = SourceNode(cfg.graph, cfg.timing, frames=frames, loop=cfg.loop)
     else:
         raise SourceError(f"--source {cfg.source!r}: use file:MOTION, goal:POSES or teleop:ADDRESS")

@@ -3,31 +3,25 @@ teleoperation stream from another machine. Whatever the origin, the source node 
 position, root quaternion (w, x, y, z), joint positions in the contract's order, and their velocities (root
 velocities in the world frame), which the encoder turns into z.
 
-Motion and goal files are plain arrays, read with numpy alone: `.npz` with `root_pos` (T, 3), `root_quat`
-(T, 4), `joint_pos` (T, n), `fps` and optionally `joint_names` (columns in another order are reordered), or
-`.csv` with a header row `root_x, root_y, root_z, root_qw, root_qx, root_qy, root_qz` then joint names.
+Motion and goal files are the files training reads, read by `ufo_core.deploy.motion_file`.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from ufo_core.deploy.contract import Contract
 from ufo_core.deploy.link import Publisher, Subscriber
 from ufo_core.deploy.node import Graph, Node, Timing
 from ufo_core.deploy.observation import quat_multiply
 from ufo_core.deploy.wire import Message, MsgType
 from ufo_core.errors import UfoError
 
-ROOT_COLUMNS = ("root_x", "root_y", "root_z", "root_qw", "root_qx", "root_qy", "root_qz")
-
 
 class SourceError(UfoError):
-    """A motion or goal file that cannot be played on the export's robot."""
+    """A `--source` argument that names no kind of source (a file's own problems are `MotionDataError`s)."""
 
 
 @dataclass(frozen=True)
@@ -48,44 +42,6 @@ class Frames:
     def row(self, i: int) -> list[np.ndarray]:
         return [self.root_pos[i], self.root_quat[i], self.joint_pos[i], self.root_lin_vel[i], self.root_ang_vel[i],
                 self.joint_vel[i]]
-
-
-def read_frames(path: str | Path, contract: Contract, *, fps: float | None = None) -> tuple[np.ndarray, ...]:
-    """(root_pos, root_quat, joint_pos, fps) of a motion or goal file, joints in the contract's order."""
-    path = Path(path)
-    names = list(contract.robot.joint_names)
-    if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as f:
-            root_pos, root_quat, joint_pos = (np.asarray(f[k], dtype=np.float64)
-                                              for k in ("root_pos", "root_quat", "joint_pos"))
-            columns = [str(j) for j in f["joint_names"]] if "joint_names" in f else names
-            rate = float(f["fps"]) if "fps" in f else fps
-    elif path.suffix == ".csv":
-        header = path.read_text().splitlines()[0].split(",")
-        header = [h.strip() for h in header]
-        if tuple(header[:7]) != ROOT_COLUMNS:
-            raise SourceError(f"{path}: the header must start with {', '.join(ROOT_COLUMNS)}, then joint names")
-        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        root_pos, root_quat, joint_pos, columns, rate = table[:, :3], table[:, 3:7], table[:, 7:], header[7:], fps
-    else:
-        raise SourceError(f"{path}: a motion or goal file is .npz or .csv")
-    if sorted(columns) != sorted(names):
-        raise SourceError(f"{path}: joints {sorted(set(names) - set(columns))} missing, "
-                          f"{sorted(set(columns) - set(names))} unknown to robot '{contract.robot.name}'")
-    if joint_pos.ndim != 2 or joint_pos.shape[1] != len(columns):
-        raise SourceError(f"{path}: joint_pos has {joint_pos.shape[-1]} columns for joints {columns}")
-    joint_pos = joint_pos[:, [columns.index(j) for j in names]]
-    if not (len(root_pos) == len(root_quat) == len(joint_pos) > 0) or root_pos.shape[1:] != (3,) \
-            or root_quat.shape[1:] != (4,):
-        raise SourceError(f"{path}: root_pos (T, 3), root_quat (T, 4) and joint_pos (T, n) must have the same T > 0")
-    if not all(np.isfinite(a).all() for a in (root_pos, root_quat, joint_pos)):
-        raise SourceError(f"{path}: non-finite values")
-    norm = np.linalg.norm(root_quat, axis=1, keepdims=True)
-    if (norm < 0.5).any():
-        raise SourceError(f"{path}: root quaternions must be unit (w, x, y, z)")
-    if rate is None or rate <= 0:
-        raise SourceError(f"{path}: no frame rate (an .npz key fps, or --fps)")
-    return root_pos, root_quat / norm, joint_pos, rate
 
 
 def motion_frames(root_pos: np.ndarray, root_quat: np.ndarray, joint_pos: np.ndarray, fps: float,

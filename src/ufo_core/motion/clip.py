@@ -6,12 +6,31 @@ from clips later, by the sampler and environment.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from ufo_core import rotations
+
+
+class RobotJoints(Protocol):
+    """What reading and validating a clip needs of a robot. A RobotSpec is one; so is the deploy contract's
+    robot, so that `ufo deploy` reads and checks motion files with the training code on a robot's computer,
+    where the spec's pydantic model is not installed."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def joint_names(self) -> Sequence[str]: ...
+
+    @property
+    def num_joints(self) -> int: ...
+
+    def canonical_joint_name(self, name: str) -> str | None: ...
 
 
 @dataclass

@@ -10,13 +10,16 @@ retargeted data often grazes limits and the simulator clamps anyway.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ufo_core import rotations
 from ufo_core.errors import MotionDataError
-from ufo_core.motion.clip import MotionClip, RawMotion
-from ufo_core.robot.model import RobotModel
+from ufo_core.motion.clip import MotionClip, RawMotion, RobotJoints
+
+if TYPE_CHECKING:  # the model compiles MuJoCo; deploy uses the checks that need none
+    from ufo_core.robot.model import RobotModel
 
 QUAT_NORM_TOLERANCE = 0.05  # text files round quaternions; a wrong column order is off by far more
 MIN_FPS, MAX_FPS = 1.0, 1000.0
@@ -42,8 +45,21 @@ class ClipReport:
 
 def conform(raw: RawMotion, robot: RobotModel) -> tuple[MotionClip, ClipReport]:
     spec = robot.spec
+    root_pos, root_quat, joint_pos = checked_arrays(raw, spec)
+    fps = frame_rate(raw)
+    check_root_height(raw, spec.name, spec.standing_height)
+    clip = MotionClip(name=raw.name, source=str(raw.path), fps=fps, root_pos=root_pos,
+                      root_quat=rotations.make_continuous(root_quat), joint_pos=joint_pos)
+    return clip, measure(clip, robot)
+
+
+def checked_arrays(raw: RawMotion, robot: RobotJoints, *,
+                   min_frames: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(root_pos, unit root_quat w x y z, joint_pos in the robot's order) of a raw motion, after the checks
+    that need no robot model: shapes and frame count, joint names or count, finite values, quaternion norms.
+    `ufo deploy` calls it with the contract's robot and `min_frames=1` for goal files (one pose is enough)."""
     path = raw.path
-    _check_shapes(raw)
+    _check_shapes(raw, min_frames)
     joint_pos = _reorder_joints(raw, robot)
     for key, array in (("root_pos", raw.root_pos), ("root_quat", raw.root_quat), ("joint_pos", raw.joint_pos)):
         bad = np.argwhere(~np.isfinite(array))
@@ -59,19 +75,20 @@ def conform(raw: RawMotion, robot: RobotModel) -> tuple[MotionClip, ClipReport]:
         raise MotionDataError(path, f"root quaternion has norm {norms[off[0]]:.4f} (should be 1) in {off.size} "
                                     "frames; check the column order (x, y, z, w) and units", row=row,
                               column="root quaternion")
-    fps = _fps(raw)
+    return raw.root_pos.copy(), rotations.normalize(raw.root_quat), joint_pos
+
+
+def check_root_height(raw: RawMotion, robot_name: str, standing_height: float) -> None:
+    """Refuse a root whose height is implausible for the robot: most likely other units, axes or robot."""
     heights = raw.root_pos[:, 2]
-    if heights.max() < ROOT_HEIGHT_MIN_FRACTION * spec.standing_height or \
-            np.median(heights) > ROOT_HEIGHT_MAX_FACTOR * spec.standing_height:
-        raise MotionDataError(path, f"root height (median {np.median(heights):.3f} m, max {heights.max():.3f} m) is "
-                                    f"implausible for '{spec.name}' (stands at {spec.standing_height} m): wrong "
-                                    "units (cm?), axes (y up?) or robot", column="root z")
-    clip = MotionClip(name=raw.name, source=str(path), fps=fps, root_pos=raw.root_pos.copy(),
-                      root_quat=rotations.make_continuous(rotations.normalize(raw.root_quat)), joint_pos=joint_pos)
-    return clip, measure(clip, robot)
+    if heights.max() < ROOT_HEIGHT_MIN_FRACTION * standing_height or \
+            np.median(heights) > ROOT_HEIGHT_MAX_FACTOR * standing_height:
+        raise MotionDataError(raw.path, f"root height (median {np.median(heights):.3f} m, max {heights.max():.3f} m) "
+                                        f"is implausible for '{robot_name}' (stands at {standing_height:g} m): "
+                                        "wrong units (cm?), axes (y up?) or robot", column="root z")
 
 
-def _check_shapes(raw: RawMotion) -> None:
+def _check_shapes(raw: RawMotion, min_frames: int) -> None:
     frames = raw.root_pos.shape[0]
     expected = {"root_pos": (frames, 3), "root_quat": (frames, 4)}
     for key, shape in expected.items():
@@ -79,33 +96,36 @@ def _check_shapes(raw: RawMotion) -> None:
             raise MotionDataError(raw.path, f"'{key}' has shape {getattr(raw, key).shape}, expected {shape}")
     if raw.joint_pos.ndim != 2 or raw.joint_pos.shape[0] != frames:
         raise MotionDataError(raw.path, f"joint positions have shape {raw.joint_pos.shape}, expected ({frames}, n)")
-    if frames < 2:
-        raise MotionDataError(raw.path, f"has {frames} frame(s); a clip needs at least 2")
+    if frames < min_frames:
+        what = "a clip" if min_frames > 1 else "a pose file"
+        raise MotionDataError(raw.path, f"has {frames} frame(s); {what} needs at least {min_frames}")
 
 
-def _reorder_joints(raw: RawMotion, robot: RobotModel) -> np.ndarray:
-    spec = robot.spec
+def _reorder_joints(raw: RawMotion, robot: RobotJoints) -> np.ndarray:
     n_file = raw.joint_pos.shape[1]
     if raw.joint_names is None:
-        if n_file != spec.num_joints:
-            raise MotionDataError(raw.path, f"has {n_file} joint columns but robot '{spec.name}' has "
-                                            f"{spec.num_joints} joints: wrong robot, or name the joints")
+        if n_file != robot.num_joints:
+            raise MotionDataError(raw.path, f"has {n_file} joint columns but robot '{robot.name}' has "
+                                            f"{robot.num_joints} joints: wrong robot, or name the joints")
         return raw.joint_pos.copy()
-    mapped = [spec.canonical_joint_name(n) for n in raw.joint_names]
+    if len(raw.joint_names) != n_file:
+        raise MotionDataError(raw.path, f"names {len(raw.joint_names)} joints for {n_file} joint columns",
+                              column="joint_names")
+    mapped = [robot.canonical_joint_name(n) for n in raw.joint_names]
     unknown = [n for n, m in zip(raw.joint_names, mapped, strict=True) if m is None]
     if unknown:
-        raise MotionDataError(raw.path, f"joints {unknown} are not joints of robot '{spec.name}' (add "
+        raise MotionDataError(raw.path, f"joints {unknown} are not joints of robot '{robot.name}' (add "
                                         "joint_aliases to the spec, or pick the right robot)", column=unknown[0])
     dup = sorted({m for m in mapped if mapped.count(m) > 1})
     if dup:
         raise MotionDataError(raw.path, f"several columns map to the same joint(s) {dup}")
-    missing = [j for j in spec.joint_names if j not in mapped]
+    missing = [j for j in robot.joint_names if j not in mapped]
     if missing:
-        raise MotionDataError(raw.path, f"lacks joints {missing} of robot '{spec.name}'")
-    return raw.joint_pos[:, [mapped.index(j) for j in spec.joint_names]].copy()
+        raise MotionDataError(raw.path, f"lacks joints {missing} of robot '{robot.name}'")
+    return raw.joint_pos[:, [mapped.index(j) for j in robot.joint_names]].copy()
 
 
-def _fps(raw: RawMotion) -> float:
+def frame_rate(raw: RawMotion) -> float:
     """The clip's frame rate: the file's own (fps field, else time stamps) when it states one, else the rate
     given for it. A given rate that contradicts the file's is refused rather than applied: it would silently
     rescale every velocity, and a rate a file records is the rate it was captured or exported at."""

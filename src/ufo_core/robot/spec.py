@@ -20,6 +20,7 @@ from pydantic import Field, model_validator
 from ufo_core.config import StrictModel
 from ufo_core.errors import ConfigError
 from ufo_core.formats import FORMAT_VERSIONS
+from ufo_core.joint_names import canonical_joint_name
 from ufo_core.robot.fetch import RobotDownload, cached_mjcf, robot_dir
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -229,23 +230,12 @@ class RobotSpec(StrictModel):
         return self.action.scale * self.effort_limit / self.kp
 
     def canonical_joint_name(self, name: str) -> str | None:
-        """Map a name used by a motion file to a joint of this spec (exact, alias, then case-insensitive,
-        with or without a `_joint` suffix). None if nothing matches."""
-        if name in self.joint_aliases:
-            return self.joint_aliases[name]
-        if name in set(self.joint_names):
-            return name
-        folded = {_fold(j): j for j in self.joint_names}
-        folded.update({_fold(a): t for a, t in self.joint_aliases.items()})
-        return folded.get(_fold(name))
+        """Map a name used by a motion file to a joint of this spec (`ufo_core.joint_names`). None if nothing
+        matches."""
+        return canonical_joint_name(name, self.joint_names, self.joint_aliases)
 
     def extended(self, name: str) -> ExtendedBody | None:
         return next((e for e in self.extended_bodies if e.name == name), None)
-
-
-def _fold(name: str) -> str:
-    n = name.lower()
-    return n[: -len("_joint")] if n.endswith("_joint") else n
 
 
 def field_error(message: str, field: str, spec: RobotSpec) -> ConfigError:

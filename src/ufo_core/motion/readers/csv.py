@@ -14,8 +14,7 @@ from typing import ClassVar
 import numpy as np
 
 from ufo_core.errors import MotionDataError
-from ufo_core.motion.clip import RawMotion
-from ufo_core.robot.spec import RobotSpec
+from ufo_core.motion.clip import RawMotion, RobotJoints
 
 ROOT_POS = ["root_pos_x", "root_pos_y", "root_pos_z"]
 ROOT_QUAT_WXYZ = ["root_quat_w", "root_quat_x", "root_quat_y", "root_quat_z"]
@@ -26,7 +25,7 @@ class CsvSource:
     name: ClassVar[str] = "csv"
     suffixes: ClassVar[tuple[str, ...]] = (".csv",)
 
-    def read(self, path: Path, robot: RobotSpec, *, fps: float | None = None) -> list[RawMotion]:
+    def read(self, path: Path, robot: RobotJoints, *, fps: float | None = None) -> list[RawMotion]:
         try:
             text = path.read_text()
         except UnicodeDecodeError:
@@ -100,7 +99,7 @@ def _diagnose(path: Path, lines: list[str], start: int) -> None:
     raise MotionDataError(path, "could not be parsed as a numeric CSV")
 
 
-def _positional_layout(path: Path, table: np.ndarray, robot: RobotSpec) -> dict:
+def _positional_layout(path: Path, table: np.ndarray, robot: RobotJoints) -> dict:
     n, width = robot.num_joints, table.shape[1]
     if width == 7 + n:
         offset, time = 0, None
@@ -117,7 +116,7 @@ def _positional_layout(path: Path, table: np.ndarray, robot: RobotSpec) -> dict:
             "joints": list(range(offset + 7, offset + 7 + n)), "joint_names": None}
 
 
-def _named_layout(path: Path, header: list[str], robot: RobotSpec) -> dict:
+def _named_layout(path: Path, header: list[str], robot: RobotJoints) -> dict:
     index = {name: i for i, name in enumerate(header)}
     if len(index) != len(header):
         dup = sorted({h for h in header if header.count(h) > 1})

@@ -19,16 +19,15 @@ import numpy as np
 
 from ufo_core import rotations
 from ufo_core.errors import MotionDataError
-from ufo_core.motion.clip import RawMotion
+from ufo_core.motion.clip import RawMotion, RobotJoints
 from ufo_core.motion.readers.safe_pickle import RecordStandIn, RefusedGlobal, safe_loads
-from ufo_core.robot.spec import RobotSpec
 
 
 class PickleSource:
     name: ClassVar[str] = "pkl"
     suffixes: ClassVar[tuple[str, ...]] = (".pkl", ".pickle")
 
-    def read(self, path: Path, robot: RobotSpec, *, fps: float | None = None) -> list[RawMotion]:
+    def read(self, path: Path, robot: RobotJoints, *, fps: float | None = None) -> list[RawMotion]:
         try:
             obj = safe_loads(path.read_bytes())
         except RefusedGlobal as exc:
