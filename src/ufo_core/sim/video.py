@@ -1,4 +1,4 @@
-"""Offscreen video of a robot: MuJoCo's renderer (EGL on GPU machines, OSMesa on CPU ones) to MP4.
+"""Offscreen video of a robot: MuJoCo's renderer (EGL on GPU machines, OSMesa or Mesa's EGL on CPU ones) to MP4.
 
 Rendering uses the full model with visual meshes; the training model's qpos layout is the same, so any
 trajectory of generalised positions from the environment or a motion clip can be shown.
