@@ -43,7 +43,7 @@ def train(
     from ufo_core.train.config import RESUMABLE_TRAIN_KEYS, load_config_file, resolve_run_config
     from ufo_core.train.distributed import Distributed, launch_local
     from ufo_core.train.run_log import STEP
-    from ufo_core.train.trainer import RUN_MARKERS, Trainer
+    from ufo_core.train.trainer import Trainer, check_new_run_folder
 
     if resume is not None:
         fixed = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,
@@ -61,10 +61,8 @@ def train(
         algo, robot = algo or named.get("algo", "fb"), robot or named.get("robot", "g1")
         preset = preset or named.get("preset") or ("paper" if torch.cuda.is_available() else "tiny")
         out = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
-        held = [n for n in RUN_MARKERS if (out / n).exists()]
-        if held and "RANK" not in os.environ:  # ranks leave it to the trainer: rank 0 may have begun writing
-            raise ConfigError(f"{out} already holds a run ({', '.join(held)}): continue it with `ufo train "
-                              f"--resume {out}`, or give a new --out (or delete this folder)", field="--out")
+        if "RANK" not in os.environ:  # ranks leave it to the trainer: rank 0 may have begun writing
+            check_new_run_folder(out)  # before the launch and the minutes of set-up
 
     if nproc is not None and "RANK" not in os.environ:  # the launcher: torchrun starts the ranks with our args
         options = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,

@@ -50,6 +50,16 @@ TERMINAL_FRACTION = 0.25
 RUN_MARKERS = ("config.yaml", "metrics.csv", "checkpoints")
 
 
+def check_new_run_folder(run_dir: Path, held: list[str] | None = None) -> None:
+    """Refuse to start a run in a folder that holds one: two runs' checkpoints, metrics and events would
+    interleave, and `latest` would point at whichever wrote last. `held`: what was found there, when another
+    process looked (several ranks); by default this one looks."""
+    held = [n for n in RUN_MARKERS if (run_dir / n).exists()] if held is None else held
+    if held:
+        raise ConfigError(f"{run_dir} already holds a run ({', '.join(held)}): continue it with `ufo train "
+                          f"--resume {run_dir}`, or give a new --out (or delete this folder)", field="--out")
+
+
 class NonFiniteError(UfoError):
     """A metric or parameter became NaN/inf; the run stops before the bad state reaches a checkpoint."""
 
@@ -131,10 +141,10 @@ class Trainer:
         # terminations (env.fall_height_fraction) are learnt from their final observations, kept beside the
         # trajectories; without terminations nothing is set aside
         terminal = TERMINAL_FRACTION if self.env.cfg.fall_height_fraction is not None else 0.0
-        self.replay = (ReplayBuffer(t.buffer_size, self.env.num_envs, self.device, dtype=dtype,
-                                    terminal_fraction=terminal) if t.buffer_gb is None
-                       else ReplayBuffer(None, self.env.num_envs, self.device, dtype=dtype,
-                                         max_bytes=int(t.buffer_gb * 2**30), terminal_fraction=terminal))
+        by_bytes = t.buffer_gb is not None
+        self.replay = ReplayBuffer(None if by_bytes else t.buffer_size, self.env.num_envs, self.device, dtype=dtype,
+                                   max_bytes=int(t.buffer_gb * 2**30) if by_bytes else None,
+                                   terminal_fraction=terminal)
         self.generator = torch.Generator(device=self.device).manual_seed(seed + 2)
         self.progress = Progress()
         self.obs: dict[str, torch.Tensor] | None = None
@@ -218,13 +228,9 @@ class Trainer:
     def run(self, *, on_row=None) -> list[dict[str, float]]:
         """Train until `train.env_steps`; returns the metric rows written by this call."""
         t, env, dev, main = self.cfg.train, self.env, self.device, self.dist.is_main
-        # A fresh run in a folder that holds one would interleave two runs' checkpoints, metrics and events
-        # (and `latest` would point at whichever wrote last).
-        held = [p.name for p in (self.run_dir / n for n in RUN_MARKERS) if p.exists()]
+        held = [n for n in RUN_MARKERS if (self.run_dir / n).exists()]
         if self.dist.any_true(main and self.obs is None and bool(held)):  # rank 0 decides, all ranks raise
-            raise UfoError(f"{self.run_dir} already holds a run ({', '.join(held) or 'as rank 0 found'}): "
-                           f"continue it with `ufo train --resume {self.run_dir}`, or train into a new --out "
-                           "folder (or delete this one)")
+            check_new_run_folder(self.run_dir, held or ["as rank 0 found"])
         self.run_dir.mkdir(parents=True, exist_ok=True)
         log = None
         if main:
