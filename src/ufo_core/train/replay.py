@@ -89,11 +89,16 @@ class ReplayBuffer:
         self.fields = {k: torch.zeros(self.slots, *v.shape, dtype=dtypes[k], device=self.device)
                        for k, v in example.items()}
         if self.terminal_fraction:
-            n = self.terminal_capacity
-            self.terminal_fields = {k: torch.zeros(n, *v.shape[1:], dtype=dtypes[k], device=self.device)
-                                    for k, v in example.items() if k.startswith("obs/")}
-            self.terminal_slot = torch.full((self.slots, self.num_envs), -1, dtype=torch.long, device=self.device)
-            self.terminal_owner = torch.full((n,), -1, dtype=torch.long, device=self.device)
+            self._empty_terminal_store()
+
+    def _empty_terminal_store(self) -> None:
+        """A side store with no entries, shaped after the stored observation fields."""
+        n = self.terminal_capacity
+        self.terminal_fields = {k: torch.zeros(n, *v.shape[2:], dtype=v.dtype, device=self.device)
+                                for k, v in self.fields.items() if k.startswith("obs/")}
+        self.terminal_slot = torch.full(self.done.shape, -1, dtype=torch.long, device=self.device)
+        self.terminal_owner = torch.full((n,), -1, dtype=torch.long, device=self.device)
+        self.terminal_cursor = 0
 
     def add(self, step: Mapping[str, torch.Tensor], done: torch.Tensor, *,
             final: Mapping[str, torch.Tensor] | None = None) -> None:
@@ -236,11 +241,7 @@ class ReplayBuffer:
         then stay excluded, as they were when it was saved)."""
         n = self.terminal_capacity
         if state is None:
-            self.terminal_fields = {k: torch.zeros(n, *v.shape[2:], dtype=v.dtype, device=self.device)
-                                    for k, v in self.fields.items() if k.startswith("obs/")}
-            self.terminal_slot = torch.full(self.done.shape, -1, dtype=torch.long, device=self.device)
-            self.terminal_owner = torch.full((n,), -1, dtype=torch.long, device=self.device)
-            self.terminal_cursor = 0
+            self._empty_terminal_store()
             return
         if state["owner"].shape != (n,):
             raise ValueError(f"the replay state's terminal store holds {state['owner'].shape[0]} observations, this "
