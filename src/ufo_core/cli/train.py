@@ -93,10 +93,6 @@ def train(
     trainer = Trainer(cfg, run_dir, agent_cls, dist=dist)
     if resume is not None:
         exact = trainer.restore(run_dir)
-        if trainer.progress.env_steps >= cfg.train.env_steps:
-            raise ConfigError(f"{run_dir} is already at env step {trainer.progress.env_steps:,}, the total it "
-                              f"trains to ({cfg.train.env_steps:,}): give a larger --env-steps to continue it",
-                              field="--env-steps")
         say(f"resumed at env step {trainer.progress.env_steps:,}" + (
             "" if exact else " [yellow]without the replay buffer (train.checkpoint_buffer was off, or the world "
                              "size changed): the resumed run refills replay and is not identical to an "
@@ -118,7 +114,9 @@ def train(
 
 def resumed_config(run: Path, *, sets: list[str], env_steps: int | None):
     """The run's own config with `--set train.*` and `--env-steps` applied (the only parts a resume may
-    change: how long and how it trains, not what), validated like a fresh one."""
+    change: how long and how it trains, not what), validated like a fresh one, and refused when its latest
+    checkpoint has already reached that total (told from its counters, before the minutes of set-up)."""
+    from ufo_core.train.checkpoint import load_part, resolve_checkpoint
     from ufo_core.train.config import RunConfig, deep_merge, parse_override
 
     if not (run / "config.yaml").is_file():
@@ -129,4 +127,9 @@ def resumed_config(run: Path, *, sets: list[str], env_steps: int | None):
         data = deep_merge(data, parse_override(text))
     if env_steps is not None:
         data["train"]["env_steps"] = env_steps
-    return RunConfig.from_data(data, source=run / "config.yaml")
+    cfg = RunConfig.from_data(data, source=run / "config.yaml")
+    reached = int(load_part(resolve_checkpoint(run), "trainer", "cpu")["env_steps"])
+    if reached >= cfg.train.env_steps:
+        raise ConfigError(f"{run} is already at env step {reached:,}, the total it trains to "
+                          f"({cfg.train.env_steps:,}): give a larger --env-steps to continue it", field="--env-steps")
+    return cfg
