@@ -68,7 +68,7 @@ def trained(site, tmp_path_factory) -> Path:
         first = run_ufo("train", "--algo", ALGO, "--env-steps", "512", "--out", "run", *SMALL, cwd=root, site=site)
         assert first.returncode == 0, first.stderr + first.stdout
         assert "bc_loss" in first.stdout  # the agent's headline metric is printed per row
-        assert [r["env_steps"] for r in read_metrics(root / "run" / "metrics.csv")] == [128, 256, 384, 512]
+        assert [r["env_steps"] for r in read_metrics(root / "run" / "metrics.csv")] == [0, 128, 256, 384, 512]
         resumed = run_ufo("train", "--resume", "run", "--env-steps", "768", cwd=root, site=site)
         assert resumed.returncode == 0, resumed.stderr + resumed.stdout
         assert "resumed at env step 512" in resumed.stdout
@@ -92,11 +92,12 @@ def test_train_writes_the_run_folder_and_resume_continues_it_exactly(trained):
     assert (run / "learning_curves.png").is_file()
 
     rows = read_metrics(run / "metrics.csv")
-    assert [r["env_steps"] for r in rows] == [128, 256, 384, 512, 640, 768]
-    assert "train/bc_loss" not in rows[0]  # seed phase: no updates yet
-    losses = [r["train/bc_loss"] for r in rows[1:]]
+    assert [r["env_steps"] for r in rows] == [0, 128, 256, 384, 512, 640, 768]
+    assert "eval/fall_rate" in rows[0]  # step 0: the training-time evaluation of the untrained agent
+    assert "train/bc_loss" not in rows[1]  # seed phase: no updates yet
+    losses = [r["train/bc_loss"] for r in rows[2:]]
     assert all(math.isfinite(v) and v > 0 for v in losses) and len(set(losses)) == len(losses)
-    assert [r["updates"] for r in rows] == [0, 8, 16, 24, 32, 40]
+    assert [r["updates"] for r in rows] == [0, 0, 8, 16, 24, 32, 40]
     # the agent's state_dict holds everything: the resumed run is the uninterrupted one (seeded CPU run)
     straight = read_metrics(trained / "straight" / "metrics.csv")
     for key in ("train/bc_loss", "train/goal_offset", "rollout/root_height"):

@@ -36,12 +36,14 @@ def test_train_writes_the_run_folder_and_resume_extends_it(tmp_path):
     assert (run / "checkpoints" / "latest").read_text().strip() == "step_000000000512"
     assert (run / "report.md").read_text().startswith("# fb on g1")
     assert (run / "learning_curves.png").is_file() and any((run / "tensorboard").iterdir())
-    assert [r["env_steps"] for r in read_metrics(run / "metrics.csv")] == [256, 512]
+    assert [r["env_steps"] for r in read_metrics(run / "metrics.csv")] == [0, 256, 512]  # 0: the untrained policy
+    assert "0 steps  eval: falls" in result.stdout
 
     result = _ufo("train", "--resume", "run", "--env-steps", "768", cwd=tmp_path)
     assert result.returncode == 0, result.stderr + result.stdout
     assert "resumed at env step 512" in result.stdout
-    assert [r["env_steps"] for r in read_metrics(run / "metrics.csv")] == [256, 512, 768]
+    assert [r["env_steps"] for r in read_metrics(run / "metrics.csv")] == [0, 256, 512, 768]  # not evaluated again
+    assert "eval: falls" not in result.stdout
     assert yaml.safe_load((run / "config.yaml").read_text())["train"]["env_steps"] == 768
 
 
@@ -52,3 +54,18 @@ def test_bad_override_names_the_field(tmp_path):
     assert "agent.lr_f" in result.stderr and "Traceback" not in result.stderr
     result = _ufo("train", "--algo", "fb", "--preset", "huge", "--out", "run", cwd=tmp_path)
     assert result.returncode == 2 and "paper" in result.stderr and "tiny" in result.stderr
+
+
+def test_train_warns_at_start_of_a_run_that_cannot_learn(tmp_path):
+    """TeCH for 64 env steps: inside both the seed phase (1,024) and TE-only pretraining (4,096)."""
+    result = _ufo("train", "--algo", "tech", "--robot", "g1", "--preset", "tiny", "--num-envs", "4",
+                  "--env-steps", "64", "--out", "run", "--set", "train.eval_every=0", "--set", "env.threads=2",
+                  "--set", "train.tensorboard=false", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr + result.stdout
+    lines = result.stdout.splitlines()
+    warnings = [i for i, line in enumerate(lines) if line.startswith("warning: ")]
+    assert len(warnings) == 2 and warnings[-1] < next(i for i, line in enumerate(lines) if "steps/s" in line)
+    flat = " ".join(result.stdout.split())  # the console wraps long lines
+    assert "this run makes no update" in lines[warnings[0]] and "TE-only pretraining" in flat
+    assert "ScheduleWarning" not in result.stderr  # said once, by the command
+    assert "this run makes no update" in (tmp_path / "run" / "report.md").read_text()

@@ -114,7 +114,9 @@ def test_env_config_threads_the_style_to_the_model(robot):
     cfg = EnvConfig(num_envs=1, backend="mujoco", threads=1, colliders="capsules")
     env = HumanoidEnv(robot, cfg)
     assert not np.isin(env.sim.model.geom_type, [G.mjGEOM_BOX, G.mjGEOM_CYLINDER, G.mjGEOM_MESH]).any()
-    assert EnvConfig().colliders == "fitted"
+    assert EnvConfig().colliders == "capsules"  # the default (tests/test_env_parity.py says why)
+    fitted = HumanoidEnv(robot, cfg.model_copy(update={"colliders": "fitted"}))
+    assert np.isin(fitted.sim.model.geom_type, [G.mjGEOM_BOX, G.mjGEOM_CYLINDER]).any()
     with pytest.raises(ValueError, match="colliders"):
         EnvConfig(colliders="boxes")
 

@@ -2,7 +2,7 @@
 
 Control runs at the physics rate (one 5 ms substep per step), so the actuator forces and contact forces a
 step reports are MuJoCo's at the state the test set. Kinematic terms use an "inert" copy of the model (no
-gravity, no contacts, zero PD gains, no joint friction) in which a state at rest does not move at all.
+gravity, no contacts, no actuation, no joint friction) in which a state at rest does not move at all.
 Truth: the PD law by hand, plain `mujoco.MjData` replicas stepped with `mj_step`, `mj_contactForce` summed
 over a body's contacts, `mj_objectVelocity`, and the MJCF's joint ranges.
 
@@ -127,8 +127,7 @@ def inert_sim(sim):
     model = copy.deepcopy(sim.model)
     model.opt.gravity[:] = 0.0
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-    model.actuator_gainprm[:, 0] = 0.0
-    model.actuator_biasprm[:, :3] = 0.0
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_ACTUATION  # no actuator force, whatever its model
     model.dof_frictionloss[:] = 0.0
     return dataclasses.replace(sim, model=model)
 

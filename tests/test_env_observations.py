@@ -7,13 +7,17 @@ extended head's velocity from a finite difference of two kinematic states.
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
 import torch
 
+from ufo_core import rotations
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.env.motion_states import MotionStates
 from ufo_core.motion.library import MotionLibrary
 
 N_JOINTS = 29
@@ -340,8 +344,29 @@ def synthetic(robot):
     return MotionLibrary.synthetic(robot)
 
 
+def unsmoothed(m: MotionStates, dt: float) -> MotionStates:
+    """`m` with its root and body velocities replaced by plain central differences of its own poses, clip by
+    clip (joint velocities are unsmoothed already). The library smooths root and body velocities (σ = 2
+    source frames, as the reference; tested in test_motion_velocity.py), which the simulator's J(q)·q̇ of
+    unsmoothed joint velocities is not: tests of the observation and state plumbing compare like with like."""
+    parts: dict[str, list[np.ndarray]] = {"root_lin_vel": [], "root_ang_vel": [], "body_lin_vel": [],
+                                          "body_ang_vel": []}
+    for start, length in zip(m.start.tolist(), m.length.tolist(), strict=True):
+        frames = slice(start, start + length)
+        root_pos, root_quat = m.root_pos[frames].double().numpy(), m.root_quat[frames].double().numpy()
+        body_pos, body_quat = m.body_pos[frames].double().numpy(), m.body_quat[frames].double().numpy()
+        parts["root_lin_vel"].append(np.gradient(root_pos, dt, axis=0))
+        parts["root_ang_vel"].append(rotations.angular_velocity(root_quat, dt))
+        parts["body_lin_vel"].append(np.gradient(body_pos, dt, axis=0))
+        parts["body_ang_vel"].append(np.stack([rotations.angular_velocity(body_quat[:, b], dt)
+                                               for b in range(body_quat.shape[1])], axis=1))
+    return dataclasses.replace(m, **{k: torch.as_tensor(np.concatenate(v), dtype=torch.float32)
+                                     for k, v in parts.items()})
+
+
 def test_reference_observations_match_env_after_reset_to_the_frame(robot, sim, synthetic):
     env = HumanoidEnv(robot, config(24, lie_down_prob=0.0, seed=5), synthetic, sim=sim)
+    env.motions = unsmoothed(env.motions, env.dt)
     obs = env.reset()
     state = env.backend.state()
     m = env.motions

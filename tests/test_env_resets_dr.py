@@ -105,10 +105,12 @@ def test_lafan_reset_reproduces_a_clip_frame_exactly(robot, sim, lafan_short):
     torch.testing.assert_close(joints, f32(clip.joint_pos[frames]), atol=0, rtol=0)
     torch.testing.assert_close(state.qpos[:, :3], f32(clip.root_pos[frames]), atol=0, rtol=0)
     torch.testing.assert_close(state.qpos[:, 3:7], f32(clip.root_quat[frames]), atol=0, rtol=0)
-    # velocities: the clip's finite differences; the free joint's angular velocity is in the root frame
-    torch.testing.assert_close(state.qvel[:, :3], f32(clip.root_lin_vel()[frames]), atol=1e-6, rtol=0)
-    torch.testing.assert_close(state.qvel[:, env.dof_addr], f32(clip.joint_vel()[frames]), atol=1e-5, rtol=0)
-    omega = clip.root_ang_vel()[frames]
+    # velocities: the import's (differentiated at 30 fps, root ones smoothed; test_motion_velocity.py checks
+    # them against analytic motion); the free joint's angular velocity is in the root frame
+    vel = library.clips[0].data.velocities
+    torch.testing.assert_close(state.qvel[:, :3], f32(vel.root_lin[frames]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(state.qvel[:, env.dof_addr], f32(vel.joint[frames]), atol=1e-5, rtol=0)
+    omega = vel.root_ang[frames]
     local = np.stack([quat_mat(clip.root_quat[f]).T @ w for f, w in zip(frames, omega, strict=True)])
     torch.testing.assert_close(state.qvel[:, 3:6], f32(local), atol=1e-5, rtol=0)
     # 50 Hz frame 5i is at t = i/10 s, exactly on 30 Hz source row 3i: compare with the raw CSV row
@@ -125,30 +127,46 @@ def test_lafan_reset_reproduces_a_clip_frame_exactly(robot, sim, lafan_short):
 
 
 def test_lying_down_start(robot, sim, synthetic):
+    """The reference's fall states: root at 0.64 of the standing height, turned ±90° about the world x axis with
+    one sign per reset call; joints and the root's world-frame velocities are the frame's."""
     env = HumanoidEnv(robot, config(16, lie_down_prob=1.0, seed=1), synthetic, sim=sim)
-    env.reset()
-    state = env.backend.state()
     m = env.motions
-    # joint positions are the frame's: find the frame
-    dist = (state.qpos[:, None, env.qpos_addr] - m.joint_pos[None]).abs().amax(-1)
-    flat = dist.argmin(-1)
-    assert torch.all(dist.min(-1).values == 0)
-    torch.testing.assert_close(state.qpos[:, 2], torch.full((16,), 0.64 * STANDING_HEIGHT), atol=0, rtol=0)
-    assert torch.count_nonzero(state.qvel[:, :6]) == 0
-    torch.testing.assert_close(state.qvel[:, env.dof_addr], m.joint_vel[flat], atol=0, rtol=0)
-    signs = []
-    for w in range(16):
-        q_env = state.qpos[w, 3:7].double().numpy()
-        q_frame = m.root_quat[flat[w]].double().numpy()
-        rel = quat_mul(q_env, q_frame * [1, -1, -1, -1])  # q_env q_frame^-1: the tilt applied in the world
-        rel *= np.sign(rel[0])
-        np.testing.assert_allclose(np.abs(rel), [np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0], atol=1e-6)
-        signs.append(np.sign(rel[1]))  # ±90° about world x
-        up = quat_mat(q_env)[:, 2]
-        frame_up = quat_mat(q_frame)[:, 2]
-        assert abs(up[2]) < 0.1, up  # the up axis lies (nearly) horizontal; the frames are (nearly) upright
-        np.testing.assert_allclose(up, [frame_up[0], -signs[-1] * frame_up[2], signs[-1] * frame_up[1]], atol=1e-6)
-    assert set(signs) == {-1.0, 1.0}
+    call_signs = []
+    for call in range(8):
+        env.reset() if call % 2 == 0 else env.reset(torch.arange(3, 13))
+        worlds = range(16) if call % 2 == 0 else range(3, 13)
+        state = env.backend.state()
+        # joint positions are the frame's: find the frame
+        dist = (state.qpos[:, None, env.qpos_addr] - m.joint_pos[None]).abs().amax(-1)
+        flat = dist.argmin(-1)
+        assert torch.all(dist.min(-1).values == 0)
+        torch.testing.assert_close(state.qpos[:, 2], torch.full((16,), 0.64 * STANDING_HEIGHT), atol=0, rtol=0)
+        # (atol: frames of a still clip share their joint positions, so the frame found may be a neighbour)
+        torch.testing.assert_close(state.qvel[:, env.dof_addr], m.joint_vel[flat], atol=1e-6, rtol=0)
+        # the root keeps the frame's linear velocity (world frame) and its world-frame angular velocity: the free
+        # joint holds it in the turned root's frame, so MuJoCo's rotation of it by the new quaternion gives it back
+        torch.testing.assert_close(state.qvel[:, :3], m.root_lin_vel[flat], atol=1e-6, rtol=0)
+        signs = []
+        for w in worlds:
+            q_env = state.qpos[w, 3:7].double().numpy()
+            q_frame = m.root_quat[flat[w]].double().numpy()
+            world_omega = np.zeros(3)
+            mujoco.mju_rotVecQuat(world_omega, state.qvel[w, 3:6].double().numpy(), q_env)
+            np.testing.assert_allclose(world_omega, m.root_ang_vel[flat[w]].double().numpy(), atol=1e-5)
+            rel = quat_mul(q_env, q_frame * [1, -1, -1, -1])  # q_env q_frame^-1: the tilt applied in the world
+            rel *= np.sign(rel[0])
+            np.testing.assert_allclose(np.abs(rel), [np.sqrt(0.5), np.sqrt(0.5), 0.0, 0.0], atol=1e-6)
+            signs.append(np.sign(rel[1]))  # ±90° about world x
+            up = quat_mat(q_env)[:, 2]
+            frame_up = quat_mat(q_frame)[:, 2]
+            assert abs(up[2]) < 0.1, up  # the up axis lies (nearly) horizontal; the frames are (nearly) upright
+            np.testing.assert_allclose(up, [frame_up[0], -signs[-1] * frame_up[2], signs[-1] * frame_up[1]],
+                                       atol=1e-6)
+        assert len(set(signs)) == 1, signs  # one sign for every lying world of a reset call
+        call_signs.append(signs[0])
+    assert set(call_signs) == {-1.0, 1.0}  # drawn anew at each call
+    moving = m.root_lin_vel[flat].norm(dim=-1) > 0.01
+    assert moving.any()  # some of the frames move: the velocities kept are not all zero
 
 
 def test_default_pose_reset_without_library(robot, sim):

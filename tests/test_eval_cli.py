@@ -164,12 +164,27 @@ def test_report_tables_match_the_json_and_link_plots_that_exist(evaluated):
     assert re.search(rf"^\| stand-still \| {trained:.1f} \| ", report, re.M)
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
     assert set(links) == {"tracking_all_per_segment.png", "tracking_all_error_over_time.png",
-                          "goal_error_over_time.png", "reward_returns.png", "learning_curves.png"}
+                          "tracking_all_time_to_fall.png", "goal_error_over_time.png", "goal_time_to_fall.png",
+                          "reward_returns.png", "reward_time_to_fall.png", "learning_curves.png"}
     for link in links:
         assert (out / link).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and (out / link).stat().st_size > 5_000
     assert "EMD: optimal transport between the unordered sets" in report and "order in time is ignored" in report
     assert "Videos" not in report and not list(out.glob("*.mp4"))
     assert "tracking      trained: MAE" in result.stdout
+    # posture beside the joint errors, and a summary in words against each baseline
+    for name, p in data["tracking"][0]["policies"].items():
+        s = p["summary"]["by_split"]["train"]
+        assert f"| {name} | train | {s['falls']}/3 | {s['time_to_fall_s']['mean']:.2f} | " in report
+    for p in data["goal"]["policies"].values():
+        s = p["summary"]
+        assert s["reached"] <= s["reached_joints_only"] and 0 <= s["upright_share"]["mean"] <= 1
+    summary = report.split("## Summary", 1)[1].split("\n## ", 1)[0]
+    assert "**Too short to judge: 512 env steps are" in summary and "192,000,000" in summary
+    assert re.search(r"^- \*\*Tracking\*\* \(all, 3 segments\): the trained policy falls (later than|earlier than|"
+                     r"at about the same time as) the untrained policy \(\d+\.\d\d s vs \d+\.\d\d s\) (and|but) "
+                     r"\w+ .* the default pose \(.*\. It falls in .*\. It is upright in ", summary, re.M)
+    assert "- **Goal reaching** (" in summary and "goals upright" in summary and "- **Reward tasks** (35)" in summary
+    assert "Too short to judge" in result.stdout
 
 
 def test_goals_are_stored_with_the_run_and_reused(run: Path, evaluated, tmp_path):

@@ -1,5 +1,7 @@
 """Tracking and goal-reaching metrics against independent truth: exact replays, hand-computed offsets, a
-brute-force EMD over all permutations, crafted falls and an exponential approach to a goal."""
+brute-force EMD over all permutations, crafted falls and an exponential approach to a goal, time to fall and
+upright share from known root-height traces, orientation errors of known rotations, and goal success that a
+real G1 lying on the floor in its default pose (MuJoCo) does not get."""
 
 from __future__ import annotations
 
@@ -20,11 +22,15 @@ from ufo_core.eval.metrics import (
     first_fall_steps,
     goal_reaching,
     joint_abs_error,
+    posture_metrics,
+    quat_angle,
+    tilt_error,
     tracking_metrics,
 )
 
 STANDING = 0.8  # standing root height of a made-up robot, metres
 N = 29
+DT = 0.02
 
 
 def reference(worlds: int = 3, steps: int = 40, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -39,7 +45,15 @@ def reference(worlds: int = 3, steps: int = 40, seed: int = 0) -> tuple[np.ndarr
 
 
 def track(q, q_ref, root, root_ref, **kw):
-    return tracking_metrics(q, q_ref, root, root_ref, standing_height=STANDING, **kw)
+    return tracking_metrics(q, q_ref, root, root_ref, standing_height=STANDING, dt=DT, **kw)
+
+
+def reach(q, goals, *, root=None, goal_height=None, **kw):
+    """goal_reaching with standing roots (and standing goals) unless given."""
+    worlds, steps = np.shape(q)[:2]
+    root = np.full((worlds, steps, 3), STANDING) if root is None else root
+    goal_height = np.full(worlds, STANDING) if goal_height is None else goal_height
+    return goal_reaching(q, goals, root=root, goal_root_height=goal_height, standing_height=STANDING, dt=DT, **kw)
 
 
 # ---------------------------------------------------------------------------------------------- tracking
@@ -193,7 +207,7 @@ def test_goal_reaching_on_an_exponential_approach():
     t = np.arange(100)[None, :, None]
     tau = np.array([10.0, 25.0, 1e9])[:, None, None]  # the last one never moves
     q = goals[:, None] + (start - goals)[:, None] * np.exp(-t / tau)
-    results = goal_reaching(torch.as_tensor(q), goals, threshold=0.1, labels=["fast", "slow", "stuck"])
+    results = reach(torch.as_tensor(q), goals, threshold=0.1, labels=["fast", "slow", "stuck"])
     fast, slow, stuck = results
     # e_t = 0.8 exp(-t / tau) < 0.1  <=>  t > tau ln 8
     assert fast.time_to_reach == math.floor(10 * math.log(8)) + 1 and fast.reached
@@ -205,7 +219,7 @@ def test_goal_reaching_on_an_exponential_approach():
     np.testing.assert_allclose(joint_abs_error(q, goals)[1], slow.errors, rtol=0, atol=0)
     # shorter episodes: the final error is at the last valid step, the padding is ignored
     q[0, 20:] = 50.0
-    short = goal_reaching(q, goals, lengths=np.array([20, 100, 100]))[0]
+    short = reach(q, goals, lengths=np.array([20, 100, 100]))[0]
     assert short.steps == 20 and short.final_mae == pytest.approx(0.8 * math.exp(-19 / 10), rel=1e-9)
     assert short.time_to_reach is None  # 19 < 10 ln 8 ≈ 20.8: not reached within its 20 steps
     summary = aggregate_goals(results)
@@ -216,7 +230,7 @@ def test_goal_reaching_on_an_exponential_approach():
 
 def test_goal_shapes_are_checked():
     with pytest.raises(ValueError, match="goals"):
-        goal_reaching(np.zeros((2, 5, N)), np.zeros((3, N)))
+        reach(np.zeros((2, 5, N)), np.zeros((3, N)))
 
 
 def test_emd_many_in_a_process_pool_equals_one_by_one():
@@ -232,3 +246,119 @@ def test_emd_many_in_a_process_pool_equals_one_by_one():
     finally:
         metrics.PARALLEL_EMD_MIN = old
     assert pooled == [metrics.emd(x, y) for x, y in pairs]
+
+
+# ---------------------------------------------------------------------------------------------- posture
+
+
+def test_time_to_fall_upright_share_and_root_errors_from_known_root_traces():
+    """World 0's root sinks linearly from 0.8 m to 0 over 50 steps (below the 0.4 m line from step 25 on),
+    world 1 stands throughout, world 2 lies from the start; world 0 is also tilted 0.3 rad about x."""
+    q_ref, root_ref = reference(worlds=3, steps=50)
+    root = root_ref.copy()
+    t = np.arange(50)
+    root[0, :, 2] = 0.8 * (1 - t / 49)
+    root[2, :, 2] = 0.1
+    ident = np.tile([1.0, 0.0, 0.0, 0.0], (3, 50, 1))
+    quat = ident.copy()
+    quat[0] = [math.cos(0.15), math.sin(0.15), 0.0, 0.0]
+    sinking, standing, lying = track(q_ref, q_ref, root, root_ref, root_quat=quat, root_quat_ref=ident)
+    assert [r.first_fall_step for r in (sinking, standing, lying)] == [25, None, 0]
+    assert sinking.time_to_fall_s == pytest.approx(26 * DT)  # 26 control steps, the 26th one down
+    assert standing.time_to_fall_s == pytest.approx(50 * DT)  # never fell: its whole length (censored)
+    assert lying.time_to_fall_s == pytest.approx(DT)
+    assert (sinking.upright_share, standing.upright_share, lying.upright_share) == (0.5, 1.0, 0.0)
+    assert sinking.reference_upright_share == 1.0
+    assert sinking.root_height_err == pytest.approx(0.4, rel=1e-12)  # mean of 0.8 t / 49 over t = 0..49
+    assert standing.root_height_err == 0.0 and lying.root_height_err == pytest.approx(0.7)
+    assert sinking.root_rot_err == pytest.approx(0.3, rel=1e-9) and standing.root_rot_err == 0.0
+    summary = aggregate_tracking([sinking, standing, lying])
+    ttf = summary["time_to_fall_s"]
+    assert summary["fall_rate"] == pytest.approx(2 / 3)
+    assert ttf["mean"] == pytest.approx((0.52 + 1.0 + 0.02) / 3) and ttf["median"] == pytest.approx(0.52)
+    assert ttf["q25"] == pytest.approx(0.27) and ttf["q75"] == pytest.approx(0.76)  # linear interpolation
+    assert summary["upright_share"]["mean"] == pytest.approx(0.5)
+    assert track(q_ref, q_ref, root, root_ref)[0].root_rot_err is None  # no quaternions, no orientation error
+    assert tracking_metrics(q_ref, q_ref, root, root_ref, standing_height=STANDING)[0].time_to_fall_s is None
+
+
+def test_orientation_errors_of_known_rotations():
+    def about(axis: str, angle: float) -> np.ndarray:
+        q = np.zeros(4)
+        q[0], q["wxyz".index(axis)] = math.cos(angle / 2), math.sin(angle / 2)
+        return q
+
+    ident = about("z", 0.0)
+    assert quat_angle(about("x", 0.3), ident) == pytest.approx(0.3)
+    assert quat_angle(-about("y", 0.7), ident) == pytest.approx(0.7)  # q and −q are one orientation
+    assert quat_angle(about("z", 0.5), ident) == pytest.approx(0.5)  # heading counts in the full angle ...
+    assert tilt_error(about("z", 0.5), ident) == pytest.approx(0.0, abs=1e-7)  # ... not in the tilt
+    assert tilt_error(about("x", math.pi / 2), ident) == pytest.approx(math.pi / 2)  # lying on its side
+
+
+def test_falls_without_a_reference_are_the_root_below_the_line():
+    root = np.full((2, 20, 3), STANDING)
+    root[1, 7:, 2] = 0.2
+    still, fallen = posture_metrics(root, standing_height=STANDING, dt=DT, labels=["a", "b"])
+    assert (still.fell, still.time_to_fall_s, still.upright_share) == (False, pytest.approx(20 * DT), 1.0)
+    assert (fallen.first_fall_step, fallen.time_to_fall_s, fallen.upright_share) == (7, pytest.approx(8 * DT), 0.35)
+
+
+def test_goal_success_needs_the_goals_posture():
+    """Joints exactly at the goal: reached when the robot's posture is the goal's (standing for a standing goal,
+    down for a lying one), not by a robot on the floor below a standing goal; the joint-only test keeps 3/3."""
+    goals = np.random.default_rng(1).uniform(-1, 1, (3, N))
+    q = np.repeat(goals[:, None], 30, axis=1)
+    root = np.full((3, 30, 3), STANDING)
+    root[1:, :, 2] = 0.15  # worlds 1 and 2 lie on the floor
+    standing, floored, lying = reach(q, goals, root=root, goal_height=np.array([STANDING, STANDING, 0.15]))
+    assert standing.reached and standing.time_to_reach == 0 and not standing.fell
+    assert not floored.reached and floored.reached_joints_only and floored.time_to_reach is None
+    assert floored.fell and floored.first_fall_step == 0 and not floored.final_upright
+    assert floored.final_root_height_err == pytest.approx(STANDING - 0.15)
+    assert lying.reached and not lying.goal_upright and not lying.fell  # lying is that goal, not a fall
+    summary = aggregate_goals([standing, floored, lying])
+    assert (summary["reached"], summary["reached_joints_only"], summary["falls"]) == (2, 3, 1)
+
+    # at the goal while standing, then down from step 10: passing the pose on the way to the floor is no success;
+    # a robot at the goal for steps 3-5 and from step 12 on has reached it at step 12, where it stays
+    passing = np.full((2, 30, 3), STANDING)
+    passing[0, 10:, 2] = 0.15
+    away = q[:2].copy()
+    away[1, :3] += 0.5
+    away[1, 6:12] += 0.5
+    fell, settled = reach(away, goals[:2], root=passing)
+    assert not fell.reached and fell.reached_joints_only and fell.time_to_reach_joints_only == 0
+    assert fell.first_fall_step == 10 and fell.time_to_fall_s == pytest.approx(11 * DT)
+    assert settled.reached and settled.time_to_reach == 12 and settled.time_to_reach_joints_only == 3
+
+
+def test_a_g1_lying_in_its_default_pose_reaches_no_standing_goal(robot, sim):
+    """A real MuJoCo G1 dropped on its back in the default pose, holding it with zero actions for 1 s, is
+    within the joint threshold of the standing default pose but does not reach it; one standing does."""
+    from ufo_core.env import quat as quat_ops
+    from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
+    from ufo_core.env.humanoid import HumanoidEnv
+
+    env = HumanoidEnv(robot, EnvConfig(num_envs=2, backend="mujoco", threads=1, noise=ObservationNoise(enabled=False),
+                                       domain_rand=DomainRandomization.off()), sim=sim)
+    ids = torch.arange(2)
+    env.reset_to(ids)
+    qpos = env.default_qpos.expand(2, -1).clone()
+    qpos[1, 3:7] = quat_ops.multiply(quat_ops.about_x(torch.tensor([-torch.pi / 2])), qpos[1:2, 3:7])[0]
+    qpos[1, 2] = 0.2
+    env.backend.set_state(ids, qpos, torch.zeros(2, env.sim.model.nv))
+    frames = []
+    for _ in range(50):
+        env.step(torch.zeros(2, env.spec.num_joints))
+        frames.append(env.backend.state().qpos.clone())
+    traj = torch.stack(frames, dim=1).double()
+    default = env.default_qpos.double()[env.qpos_addr].expand(2, -1)
+    standing, lying = goal_reaching(traj[:, :, env.qpos_addr], default, root=traj[:, :, :3],
+                                    goal_root_height=torch.full((2,), env.spec.standing_height),
+                                    standing_height=env.spec.standing_height, dt=env.dt,
+                                    root_quat=traj[:, :, 3:7], goal_root_quat=env.default_qpos[3:7].expand(2, -1))
+    assert float(traj[1, -1, 2]) < 0.3 and lying.final_mae < 0.1  # on the floor, joints near the default pose
+    assert lying.reached_joints_only and not lying.reached and lying.fell and lying.upright_share == 0.0
+    assert lying.final_root_tilt_err > 1.0
+    assert standing.reached and standing.time_to_reach == 0 and standing.upright_share > 0.9

@@ -274,8 +274,10 @@ def test_default_pose_baseline_is_a_zero_action_rollout(fb: TrainedRun, fb_cls):
     addr = env.qpos_addr
     ref = torch.stack([f32(clips[index[n]].clip.joint_pos[s:s + 50]) for n, s in starts])
     root_ref = torch.stack([f32(clips[index[n]].clip.root_pos[s:s + 50]) for n, s in starts])
+    quat_ref = torch.stack([f32(clips[index[n]].clip.root_quat[s:s + 50]) for n, s in starts])
     expected = metrics.tracking_metrics(sim[:, 1:, addr], ref[:, 1:], sim[:, 1:, :3], root_ref[:, 1:],
-                                        standing_height=env.spec.standing_height,
+                                        standing_height=env.spec.standing_height, root_quat=sim[:, 1:, 3:7],
+                                        root_quat_ref=quat_ref[:, 1:], dt=env.dt,
                                         clips=[f"{n}@{s}" for n, s in starts],
                                         datasets=[clips[index[n]].dataset for n, _ in starts],
                                         splits=[clips[index[n]].split for n, _ in starts])

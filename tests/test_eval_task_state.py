@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.test_env_observations import unsmoothed
 from ufo_core.env import quat
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
@@ -55,7 +56,11 @@ def library(robot, tmp_path_factory) -> MotionLibrary:
 def env(robot, sim, library) -> HumanoidEnv:
     cfg = EnvConfig(num_envs=N, backend="mujoco", threads=1, noise=ObservationNoise(enabled=False),
                     domain_rand=DomainRandomization.off(), lie_down_prob=0.0)
-    return HumanoidEnv(robot, cfg, library, sim=sim)
+    env = HumanoidEnv(robot, cfg, library, sim=sim)
+    # plain central differences in place of the library's smoothed root and body velocities, which the
+    # simulator's J(q)·q̇ of unsmoothed joint velocities would not reproduce (see `unsmoothed`)
+    env.motions = unsmoothed(env.motions, env.dt)
+    return env
 
 
 @pytest.fixture(scope="module")

@@ -358,12 +358,12 @@ def test_an_agent_without_export_is_refused(fb, tmp_path):
 
 @pytest.fixture(scope="module")
 def styles(runs, tmp_path_factory) -> dict[str, SimpleNamespace]:
-    """Per collider style an FB export (the default run is `fitted`; one more tiny run trained with
-    `env.colliders=capsules`), the deploy model bundle written from its contract, and the training model of
+    """Per collider style an FB export (the default run is `capsules`; one more tiny run trained with
+    `env.colliders=fitted`), the deploy model bundle written from its contract, and the training model of
     that style built independently with `build_sim_model` (what the bundle must hold)."""
     g1 = RobotModel.load(get_registry().robot("g1"))
-    run, folder, contract = train_and_export(tmp_path_factory, "fb", "env.colliders=capsules")
-    exports = {"fitted": (runs["fb"].run, runs["fb"].out, runs["fb"].contract), "capsules": (run, folder, contract)}
+    run, folder, contract = train_and_export(tmp_path_factory, "fb", "env.colliders=fitted")
+    exports = {"capsules": (runs["fb"].run, runs["fb"].out, runs["fb"].contract), "fitted": (run, folder, contract)}
     out = {}
     for style, (run, folder, contract) in exports.items():
         bundle = write_deploy_model(contract, tmp_path_factory.mktemp(style) / "robot_model.npz")

@@ -201,7 +201,7 @@ def _rewrite_header(entry: Path, **changes) -> None:
 
 @pytest.mark.parametrize(("changes", "words"), [
     ({"format_version": 99, "ufo_version": "9.9.9"},
-     ["format version 99", "9.9.9", "reads version 1", "Rebuild"]),
+     ["format version 99", "9.9.9", "reads version 2", "Rebuild"]),
     ({"format": "manifest"}, ["expected a ufo 'motion-cache' file", "manifest"]),
 ])
 def test_cache_entry_of_another_version_is_refused(tmp_path, robot, changes, words):
@@ -228,7 +228,13 @@ def test_cache_entry_layout_and_dtypes(tmp_path, robot):
     assert entry.parent.name == key[:2] and entry.name == f"{key}.npz"
     with np.load(entry, allow_pickle=False) as npz:
         header = json.loads(bytes(npz["header"]).decode())
-        assert header["format"] == "motion-cache" and header["format_version"] == 1
+        # 2: the velocities (from the source rate, body ones smoothed) are stored with the clip
+        assert header["format"] == "motion-cache" and header["format_version"] == 2
+        for k in ("root_lin", "root_ang", "joint"):
+            assert npz[f"0/vel_{k}"].dtype == np.float64, k
+        for k in ("body_lin", "body_ang"):
+            assert npz[f"0/vel_{k}"].dtype == np.float32, k
+            assert npz[f"0/vel_{k}"].shape == npz["0/body_pos"].shape, k
         assert npz["0/body_pos"].dtype == np.float32
         assert npz["0/body_quat"].dtype == np.float32
         assert npz["0/root_pos"].dtype == np.float64
@@ -257,6 +263,10 @@ def test_cold_and_warm_imports_give_identical_bodies(tmp_path, robot):
     warm = _import(src, robot, cache)[2][0]
     for field in ("pos", "quat", "foot_z", "lowest_foot_z"):
         a, b = getattr(cold.bodies, field), getattr(warm.bodies, field)
+        assert a.dtype == b.dtype, field
+        np.testing.assert_array_equal(a, b)
+    for field in ("root_lin", "root_ang", "joint", "body_lin", "body_ang"):
+        a, b = getattr(cold.velocities, field), getattr(warm.velocities, field)
         assert a.dtype == b.dtype, field
         np.testing.assert_array_equal(a, b)
 

@@ -249,3 +249,27 @@ def test_a_byte_budget_below_two_vector_steps_names_the_setting() -> None:
         _fill(buf, 1)
     with pytest.raises(ValueError, match="either in transitions or in bytes"):
         ReplayBuffer(8, 4, CPU, max_bytes=100)
+
+
+def test_a_buffer_that_has_not_wrapped_saves_only_its_written_rows(tmp_path: Path) -> None:
+    """A checkpoint early in a large buffer holds what was collected, and the resumed buffer samples and
+    continues exactly as the original (the capacity comes back from the state's `slots`)."""
+    def done_fn(t: int, e: int) -> bool:
+        return (t + e) % 4 == 0
+
+    src = ReplayBuffer(100 * 3, 3, CPU)
+    _fill(src, 7, done_fn)
+    state = src.state_dict()
+    assert state["done"].shape == (7, 3) and all(v.shape[0] == 7 for v in state["fields"].values())
+    save_state(tmp_path / "replay", state)
+    full_bytes = 100 * 3 * 4 * 4
+    assert (tmp_path / "replay.safetensors").stat().st_size < full_bytes / 5
+    resumed = ReplayBuffer(100 * 3, 3, CPU)
+    resumed.load_state_dict(load_state(tmp_path / "replay", CPU))
+    assert (resumed.slots, resumed.cursor, resumed.filled) == (100, 7, 7)
+    _assert_same(_draws(src, 3), _draws(resumed, 3))
+    for buf in (src, resumed):
+        _fill(buf, 5, done_fn, start=7)
+    _assert_same(_draws(src, 4), _draws(resumed, 4))
+    with pytest.raises(ValueError, match="buffer size"):
+        ReplayBuffer(50 * 3, 3, CPU).load_state_dict(src.state_dict())

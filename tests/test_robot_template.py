@@ -105,7 +105,7 @@ def test_train_fb_tiny_on_the_robot(site, tmp_path):
     assert cfg["robot"] == ROBOT and cfg["env"]["num_envs"] == 4 and cfg["agent"]["actor"]["hidden"] == 32
     assert (run / "report.md").read_text().startswith(f"# fb on {ROBOT}")
     rows = read_metrics(run / "metrics.csv")
-    assert [r["env_steps"] for r in rows] == [128, 256] and rows[-1]["updates"] == 2
+    assert [r["env_steps"] for r in rows] == [0, 128, 256] and rows[-1]["updates"] == 2  # 0: step-0 evaluation
     assert np.isfinite(rows[-1]["train/fb_loss"]) and 0 < rows[-1]["rollout/root_height"] < 1.0
 
 

@@ -14,7 +14,8 @@ from ufo_core.errors import ConfigError, FormatVersionError
 from ufo_core.motion.cache import MotionCache
 from ufo_core.motion.library import MotionLibrary
 from ufo_core.motion.manifest import ClipRecord, DatasetEntry, Manifest
-from ufo_core.motion.sampler import FixedRatioSampler, priorities_from_errors
+from ufo_core.motion.sampler import FixedRatioSampler, SamplerError, priorities_from_errors
+from ufo_core.motion.windows import cut_windows
 from ufo_core.registry import get_registry
 
 DRAWS = 200_000
@@ -125,6 +126,171 @@ def test_priorities_from_errors():
     np.testing.assert_allclose(priorities_from_errors([0.0, 0.5, 1.0, 2.0, 5.0]), [2.0, 2.0, 4.0, 16.0, 16.0])
     np.testing.assert_allclose(priorities_from_errors([0.0, 1.0, 9.0], low=0.2, high=3.0, scale=1.0),
                                [2 ** 0.2, 2.0, 8.0])
+
+
+def test_state_round_trip_and_mismatched_states_refused():
+    sampler = FixedRatioSampler([0, 0, 1], [0.5, 0.5], seed=5)
+    sampler.update_priorities([1], [4.0])
+    state = sampler.state_dict()
+    assert state["unit"] == "window-10s"
+    again = FixedRatioSampler([0, 0, 1], [0.5, 0.5], seed=99)
+    again.load_state_dict(state)
+    np.testing.assert_array_equal(again.sample(100), sampler.sample(100))
+    other = FixedRatioSampler([0, 0, 0, 1], [0.5, 0.5], seed=0)
+    with pytest.raises(SamplerError, match="3 window priorities, this library has 4 windows"):
+        other.load_state_dict(state)
+    # a state from before windows (per clip, no unit) of another size says so
+    old = {"priorities": state["priorities"], "rng": state["rng"]}
+    with pytest.raises(SamplerError, match="drew whole clips"):
+        other.load_state_dict(old)
+    again.load_state_dict(old)  # same size: one window per clip, the priorities mean the same
+
+
+# ---------------------------------------------------------------------------------------------- 10 s windows
+
+
+def reference_windows(n: int, fps: float) -> list[tuple[int, int]]:
+    """The reference's cut (dossier 5.4): windows of round(10·fps) frames, stride the same, a tail of at least
+    round(1·fps) frames kept, a motion shorter than a window but at least 1 s long kept whole."""
+    size, tail = round(10 * fps), round(fps)
+    if n < size:
+        return [(0, n)] if n >= tail else []
+    out = [(s, size) for s in range(0, n - size + 1, size)]
+    rest = n - len(out) * size
+    return out + ([(len(out) * size, rest)] if rest >= tail else [])
+
+
+@pytest.mark.parametrize("fps", [30.0, 50.0, 60.0])
+def test_windows_are_the_references_10_s_cuts(fps):
+    lengths = [round(fps), round(fps) + 1, 299, 300, 301, 500, 549, 550, 1234, 1249, 1250, 3001, 13066]
+    win = cut_windows(lengths, [fps] * len(lengths))
+    for c, n in enumerate(lengths):
+        mine = [(int(s), int(k)) for s, k in zip(win.start[win.clip == c], win.length[win.clip == c], strict=True)]
+        assert mine == reference_windows(n, fps), (fps, n)
+    # clips shorter than 1 s, which the reference dropped, are one window here
+    short = cut_windows([2, round(fps) - 1], [fps, fps])
+    assert short.clip.tolist() == [0, 1] and short.length.tolist() == [2, round(fps) - 1]
+
+
+WINDOW_CLIPS = (("a", 1250), ("a", 500), ("a", 150), ("b", 1040))  # 50 Hz: 25 s, 10 s, 3 s, 20.8 s
+#: their windows as (clip, start, length): 25 s → 10 + 10 + 5 s; 20.8 s → 10 + 10 s (the 0.8 s tail is dropped)
+EXPECTED_WINDOWS = [(0, 0, 500), (0, 500, 500), (0, 1000, 250), (1, 0, 500), (2, 0, 150), (3, 0, 500),
+                    (3, 500, 500)]
+
+
+@pytest.fixture(scope="module")
+def window_library(robot):
+    """Clips without kinematics (never simulated beyond a reset): root x = clip index / 1 and second joint =
+    clip index / 100, first joint = frame / 10⁴, so that a reset state or an expert observation tells which frame
+    of which clip it came from."""
+    from ufo_core.motion.cache import ImportedClip
+    from ufo_core.motion.clip import MotionClip
+    from ufo_core.motion.kinematics import BodyTrajectory
+    from ufo_core.motion.library import LibraryClip
+    from ufo_core.motion.validate import ClipReport
+    from ufo_core.motion.velocity import ClipVelocities
+
+    n_joints, n_bodies = robot.spec.num_joints, len(robot.body_names)
+    clips = []
+    for c, (dataset, frames) in enumerate(WINDOW_CLIPS):
+        root_pos = np.tile([float(c), 0.0, 0.79], (frames, 1))
+        joint_pos = np.tile(np.asarray(robot.spec.default_pos, dtype=float), (frames, 1))
+        joint_pos[:, 0] = np.arange(frames) / 1e4
+        joint_pos[:, 1] = c / 100
+        clip = MotionClip(name=f"clip{c}", source="<test>", fps=50.0, root_pos=root_pos,
+                          root_quat=np.tile([1.0, 0.0, 0.0, 0.0], (frames, 1)), joint_pos=joint_pos)
+        body_quat = np.zeros((frames, n_bodies, 4), dtype=np.float32)
+        body_quat[..., 0] = 1.0
+        zeros = np.zeros((frames, n_bodies, 3), dtype=np.float32)
+        data = ImportedClip(clip=clip, bodies=BodyTrajectory(pos=zeros, quat=body_quat, foot_z=np.zeros((frames, 2))),
+                            velocities=ClipVelocities(root_lin=np.zeros((frames, 3)), root_ang=np.zeros((frames, 3)),
+                                                      joint=np.zeros((frames, n_joints)), body_lin=zeros,
+                                                      body_ang=zeros),
+                            report=ClipReport(frames=frames, fps=50.0, seconds=(frames - 1) / 50.0,
+                                              limit_violation_pct=0.0, worst_joint=None, worst_joint_pct=0.0))
+        clips.append(LibraryClip(dataset=dataset, split="train", file="<test>", sha256="", cache_key="", data=data))
+    return MotionLibrary(robot, 50.0, clips, {"a": 0.8, "b": 0.2})
+
+
+def window_of(clip: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    out = np.full(clip.shape, -1)
+    for w, (c, start, length) in enumerate(EXPECTED_WINDOWS):
+        out[(clip == c) & (frame >= start) & (frame < start + length)] = w
+    return out
+
+
+def expected_window_probabilities(priorities: np.ndarray) -> np.ndarray:
+    """The reference's p_w = w_d · π_w / Σ_{w' in d} π_w' over windows (not clips, not durations)."""
+    a, b = priorities[:5], priorities[5:]
+    return np.concatenate([0.8 * a / a.sum(), 0.2 * b / b.sum()])
+
+
+def test_library_sampler_counts_windows(window_library):
+    win = window_library.windows(window_library.split("train"))
+    assert list(zip(win.clip.tolist(), win.start.tolist(), win.length.tolist(), strict=True)) == EXPECTED_WINDOWS
+    sampler = window_library.train_sampler(seed=0)
+    np.testing.assert_allclose(sampler.probabilities(), expected_window_probabilities(np.ones(7)))
+
+
+def test_resets_draw_windows_by_priority_then_a_uniform_frame(robot, sim, window_library):
+    """Reset frames over many draws: each window as often as w_d · π_w / Σπ in its dataset says (so the 25 s clip
+    gets 3/5 of dataset a, not its 25/38 of a's seconds, as in the reference), the dataset ratio 0.8 / 0.2 holds
+    whatever the priorities, frames are uniform inside each window, and a dropped tail is never drawn."""
+    from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
+    from ufo_core.env.humanoid import HumanoidEnv
+
+    worlds, rounds = 500, 8  # a reset of 500 worlds takes ≈ 0.9 s on the CPU backend
+    cfg = EnvConfig(num_envs=worlds, backend="mujoco", threads=2, noise=ObservationNoise(enabled=False),
+                    domain_rand=DomainRandomization.off(), lie_down_prob=0.0, seed=3)
+    env = HumanoidEnv(robot, cfg, window_library, sim=sim)
+    priorities = np.array([1.0, 3.0, 1.0, 1.0, 1.0, 2.0, 1.0])
+    env.sampler.update_priorities(np.arange(7), priorities)
+    clips, frames = [], []
+    for _ in range(rounds):
+        env.reset()
+        qpos = env.backend.state().qpos.double().numpy()
+        clips.append(np.rint(qpos[:, 0]).astype(int))
+        frames.append(np.rint(qpos[:, env.qpos_addr.numpy()[0]] * 1e4).astype(int))
+    clip, frame = np.concatenate(clips), np.concatenate(frames)
+    n = clip.size
+    window = window_of(clip, frame)
+    assert np.all(window >= 0), "a frame outside every window (e.g. the dropped tail of clip 3)"
+    assert not np.any((clip == 3) & (frame >= 1000))
+    probs = expected_window_probabilities(priorities)
+    counts = np.bincount(window, minlength=7)
+    assert stats.chisquare(counts, probs * n).pvalue > 1e-3, (counts / n, probs)
+    assert _within(np.mean(np.isin(clip, [0, 1, 2])), 0.8, n)
+    in_a = np.isin(clip, [0, 1, 2])
+    assert _within(np.mean(clip[in_a] == 0), 5 / 7, int(in_a.sum()))  # windows (1 + 3 + 1 of 7), not 25/38 s
+    for w, (_, start, length) in enumerate(EXPECTED_WINDOWS):
+        offsets = frame[window == w] - start
+        bins = np.bincount(offsets * 5 // length, minlength=5)  # fifths of the window: uniform
+        assert stats.chisquare(bins).pvalue > 1e-3, (w, bins)
+
+
+def test_expert_runs_stay_inside_their_window_and_follow_the_sampler(robot, sim, window_library):
+    """Expert runs (the discriminator's and expert latents' data): windows drawn with the sampler's
+    probabilities, so the dataset ratio holds for expert data too, and each run inside one window."""
+    from ufo_core.env.config import DomainRandomization, EnvConfig
+    from ufo_core.env.humanoid import HumanoidEnv
+    from ufo_core.train.expert import ExpertMotions
+
+    env = HumanoidEnv(robot, EnvConfig(num_envs=1, backend="mujoco", threads=1,
+                                       domain_rand=DomainRandomization.off()), window_library, sim=sim)
+    priorities = np.array([2.0, 1.0, 1.0, 4.0, 1.0, 1.0, 3.0])
+    env.sampler.update_priorities(np.arange(7), priorities)
+    n, length = 10_000, 9
+    state = ExpertMotions(env, seed=1).windows(n, length)["state"].double().numpy()
+    default = env.default_pos.double().numpy()  # the state holds joints relative to the nominal default pose
+    frame = np.rint((state[..., 0] + default[0]) * 1e4).astype(int)
+    clip = np.rint((state[..., 1] + default[1]) * 100).astype(int)
+    np.testing.assert_array_equal(np.diff(frame, axis=1), 1)  # consecutive frames of one clip
+    assert np.all(clip == clip[:, :1])
+    first, last = window_of(clip[:, 0], frame[:, 0]), window_of(clip[:, -1], frame[:, -1])
+    assert np.all(first >= 0) and np.array_equal(first, last)  # inside one window from start to end
+    counts = np.bincount(first, minlength=7)
+    assert stats.chisquare(counts, expected_window_probabilities(priorities) * n).pvalue > 1e-3
+    assert _within(np.mean(clip[:, 0] <= 2), 0.8, n)
 
 
 # ---------------------------------------------------------------------------------------------- manifest

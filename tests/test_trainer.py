@@ -22,11 +22,12 @@ from ufo_core.train.config import resolve_run_config
 from ufo_core.train.run_log import read_metrics
 from ufo_core.train.trainer import NonFiniteError, Trainer
 
-#: A small FB on 8 worlds: seconds per thousand steps on 2 cores.
+#: A small FB on 8 worlds: seconds per thousand steps on 2 cores; the tiny preset's training-time evaluation
+#: (at step 0 here: these runs are shorter than its eval_every) on 2 segments.
 SMALL = [
     "env.num_envs=8", "env.threads=2",
     "train.seed_steps=512", "train.update_every=128", "train.num_updates=2", "train.buffer_size=8192",
-    "train.log_every=256", "train.checkpoint_every=1024", "train.tensorboard=false",
+    "train.log_every=256", "train.checkpoint_every=1024", "train.tensorboard=false", "train.eval_segments=2",
     "agent.batch_size=64", "agent.forward.hidden=64", "agent.critic.hidden=64", "agent.aux_critic.hidden=64",
     "agent.actor.hidden=64", "agent.backward.hidden=64", "agent.discriminator.hidden=64",
     "agent.rollout_expert_length=40", "agent.update_z_every_step=20",
@@ -149,5 +150,5 @@ def test_max_seconds_stops_after_the_vector_step_that_passes_it_with_a_row_and_a
     # 8 worlds: one vector step is 8 env steps, well before the first regular log row (256)
     cfg, agent = small_config(4096, "train.max_seconds=0.001")
     rows = Trainer(cfg, tmp_path / "run", agent).run()
-    assert [int(r["env_steps"]) for r in rows] == [8]
+    assert [int(r["env_steps"]) for r in rows] == [0, 8]  # the step-0 evaluation, then one vector step
     assert resolve_checkpoint(tmp_path / "run").name == "step_000000000008"

@@ -39,11 +39,12 @@ class MotionSource(Protocol):
 
 @runtime_checkable
 class Sampler(Protocol):
-    """Chooses clips for resets and expert batches.
+    """Chooses motion for resets and expert batches, in units of the clips' 10 s windows
+    (`MotionLibrary.windows`): the parameters keep their `clip` names, but each entry is a window.
 
-    Constructed with, per clip, the index of its dataset, and per dataset a fixed mixture weight. `sample`
-    returns clip indices; `update_priorities` lets evaluation steer sampling inside a dataset (never across).
-    Deterministic for a seed.
+    Constructed with, per window, the index of its dataset, and per dataset a fixed mixture weight. `sample`
+    returns window indices; `update_priorities` lets evaluation steer sampling inside a dataset (never
+    across). Deterministic for a seed.
     """
 
     name: ClassVar[str]
@@ -96,7 +97,10 @@ class Agent(Protocol):
     `state_dict` holds everything a resumed run needs (networks, optimizers, random streams, latent state):
     nested dicts/lists of tensors, arrays, numbers, strings and None (`ufo_core.train.state_io`); it is loaded
     back on the CPU. Optional: a class attribute `headline_metrics` (names from `update`) that `ufo train`
-    prints per log row, and a method `export_modules() -> dict[str, ufo_core.export.modules.ExportModule]`
+    prints per log row; a classmethod `warmup_phases(cfg) -> dict[str, int]` naming phases during which the
+    policy does not learn yet, each lasting until replay holds that many transitions (per rank; e.g. TeCH's
+    TE-only pretraining), which `ufo train` and the Trainer warn about when a run is shorter; and a method
+    `export_modules() -> dict[str, ufo_core.export.modules.ExportModule]`
     that `ufo export` writes to ONNX: "policy" (the actor's observation keys, then "z" → "action", the
     deterministic `act` with the normalizer inside) and, if the agent has one, "encoder" (a state's observation
     keys → "z", as `infer_z("goal")`); without it `ufo export` says the agent cannot be exported.

@@ -142,8 +142,16 @@ def test_training_model_has_one_pd_actuator_per_joint(robot):
     m, spec = sim.model, robot.spec
     assert m.nu == spec.num_joints
     np.testing.assert_array_equal(m.actuator_forcerange, np.stack([-spec.effort_limit, spec.effort_limit], 1))
-    np.testing.assert_allclose(m.actuator_gainprm[:, 0], spec.kp)
-    np.testing.assert_allclose(m.actuator_biasprm[:, 2], -spec.kd)
+    # the default "dc-motor" actuators (MuJoCo dcmotor gainprm: R, K, .., .., kp, ki, kd, Vmax): the spec's PD
+    # gains, stall torque K·Vmax/R at the effort limit and no-load speed Vmax/K at the velocity limit
+    r, k, kp, kd, vmax = (m.actuator_gainprm[:, i] for i in (0, 1, 4, 6, 7))
+    np.testing.assert_allclose(kp, spec.kp)
+    np.testing.assert_allclose(kd, spec.kd)
+    np.testing.assert_allclose(k * vmax / r, spec.effort_limit)
+    np.testing.assert_allclose(vmax / k, spec.velocity_limit)
+    clamped = build_sim_model(robot, actuator="clamped").model  # position actuators
+    np.testing.assert_allclose(clamped.actuator_gainprm[:, 0], spec.kp)
+    np.testing.assert_allclose(clamped.actuator_biasprm[:, 2], -spec.kd)
     np.testing.assert_array_equal(m.dof_armature[robot.dof_addr], [j.armature for j in spec.joints])
 
 

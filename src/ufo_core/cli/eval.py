@@ -83,8 +83,9 @@ def evaluate(
     torch_threads: int = typer.Option(1, "--torch-threads", min=1,
                                       help="PyTorch CPU threads (the simulator's threads share the cores)."),
 ) -> None:
-    """Zero-shot evaluation of a trained run: tracking (joint MAE, EMD, falls), goal reaching and reward
-    optimisation, against untrained and default-pose baselines; writes eval.json, report.md, plots, videos."""
+    """Zero-shot evaluation of a trained run: tracking (joint MAE, EMD, falls, time to fall, upright share, root
+    errors), goal reaching (upright) and reward optimisation, against untrained and default-pose baselines;
+    writes eval.json, report.md, plots, videos."""
     if videos:
         from ufo_core.sim.video import choose_gl
 
@@ -94,6 +95,7 @@ def evaluate(
     from ufo_core.errors import ConfigError
     from ufo_core.eval.report import write_report
     from ufo_core.eval.suites import SUITES, EvalSettings
+    from ufo_core.train.config import too_short_to_judge
 
     torch.set_num_threads(torch_threads)
     suites = SUITES if suite == "all" else (suite,)
@@ -119,7 +121,8 @@ def evaluate(
                 for name, p in result["policies"].items():
                     s = p["summary"]
                     console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
-                                  f"{s['falls']}/{s['clips']} falls ({p['seconds']:.1f} s)")
+                                  f"{s['falls']}/{s['clips']} falls, time to fall {s['time_to_fall_s']['mean']:.2f} s, "
+                                  f"upright {100 * s['upright_share']['mean']:.0f} % ({p['seconds']:.1f} s)")
                 _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
         if "goal" in suites:
             with _wall_time("goal"):
@@ -127,19 +130,24 @@ def evaluate(
                 for name, p in results["goal"]["policies"].items():
                     s = p["summary"]
                     console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
-                                  f"{s['reached']}/{s['goals']} reached ({p['seconds']:.1f} s)")
+                                  f"{s['reached']}/{s['goals']} reached upright ({s['reached_joints_only']} by the "
+                                  f"joints alone), {s['falls']} falls ({p['seconds']:.1f} s)")
         if "reward" in suites:
             with _wall_time("reward"):
                 results["reward"], _ = evaluator.reward()
                 for name, p in results["reward"].get("policies", {}).items():
-                    console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f} ({p['seconds']:.1f} s)")
+                    console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f}, "
+                                  f"{p['posture']['falls']}/{p['posture']['episodes']} falls ({p['seconds']:.1f} s)")
                 if "skipped" in results["reward"]:
                     console.print(f"[yellow]reward suite skipped: {results['reward']['skipped']}[/]")
         header = {"run": str(run), "algorithm": trained.cfg.algo, "robot": trained.cfg.robot,
                   "checkpoint": f"{trained.checkpoint.name} ({trained.step:,} env steps)",
                   "device": str(trained.device), "domain randomisation": str(domain_rand),
                   "observation noise": str(noise)}
-        report = write_report(out, results, header=header, run_dir=trained.checkpoint.parent.parent)
+        report = write_report(out, results, header=header, run_dir=trained.checkpoint.parent.parent,
+                              preset=trained.cfg.preset)
+        if (note := too_short_to_judge(trained.cfg.preset, trained.step)) is not None:
+            console.print(f"[yellow]{note}[/]")
         console.print(f"done: {report}, {out / 'eval.json'}")
     finally:  # a run that fails before writing anything (a damaged checkpoint) leaves no empty result folder
         for folder in created:

@@ -36,14 +36,16 @@ def train(
     """Train a latent-conditioned humanoid policy and write a run folder (config, metrics, TensorBoard,
     checkpoints, learning curves)."""
     import os
+    import warnings
 
     import torch
+    from rich.markup import escape
 
     from ufo_core.registry import get_registry
     from ufo_core.train.config import RESUMABLE_TRAIN_KEYS, load_config_file, resolve_run_config
     from ufo_core.train.distributed import Distributed, launch_local
     from ufo_core.train.run_log import STEP
-    from ufo_core.train.trainer import Trainer, check_new_run_folder
+    from ufo_core.train.trainer import ScheduleWarning, Trainer, check_new_run_folder, schedule_warnings
 
     if resume is not None:
         fixed = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,
@@ -90,7 +92,11 @@ def train(
     ranks = f" × {dist.world_size} ranks" if dist.group else ""
     say(f"[bold]{cfg.algo}[/] on [bold]{cfg.robot}[/], preset {cfg.preset}: {cfg.env.num_envs} worlds{ranks}, "
         f"{cfg.train.env_steps:,} env steps → {run_dir}")
-    trainer = Trainer(cfg, run_dir, agent_cls, dist=dist)
+    for message in schedule_warnings(cfg, agent_cls, dist.world_size):
+        say(f"[yellow]warning: {escape(message)}[/]")
+    with warnings.catch_warnings():  # said above, before the set-up
+        warnings.simplefilter("ignore", ScheduleWarning)
+        trainer = Trainer(cfg, run_dir, agent_cls, dist=dist)
     if resume is not None:
         exact = trainer.restore(run_dir)
         say(f"resumed at env step {trainer.progress.env_steps:,}" + (
@@ -101,6 +107,13 @@ def train(
     headline = getattr(agent_cls, "headline_metrics", ())
 
     def show(row: dict[str, float]) -> None:
+        if "eval/fall_rate" in row:  # the training-time evaluation (the untrained policy at step 0)
+            console.print(f"{int(row[STEP]):>10,} steps  eval: falls {100 * row['eval/fall_rate']:.0f} %, time to "
+                          f"fall {row.get('eval/time_to_fall_s', float('nan')):.2f} s, upright "
+                          f"{100 * row.get('eval/upright_share', float('nan')):.0f} %, MAE "
+                          f"{row['eval/mae']:.3f} rad", highlight=False)
+        if "time/env_steps_per_s" not in row:
+            return
         keys = [f"train/{k}" for k in headline if f"train/{k}" in row] or [k for k in row if k.startswith("train/")][:4]
         losses = "  ".join(f"{k.split('/', 1)[1]} {row[k]:.3g}" for k in keys)
         console.print(f"{int(row[STEP]):>10,} steps  {row['time/env_steps_per_s']:8.0f} steps/s  "

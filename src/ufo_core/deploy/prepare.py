@@ -24,7 +24,10 @@ def write_deploy_model(contract: Contract, out: str | Path) -> Path:
 
     robot = RobotModel.load(get_registry().robot(contract.robot.name))
     check_contract(contract, robot.spec, control_hz=contract.control.control_hz)
-    model = build_sim_model(robot, physics_hz=contract.control.physics_hz, colliders=contract.control.colliders).model
+    # "clamped" PD actuators: the sim robot (`ufo_core.deploy.sim_robot`) drives them through their gain and
+    # bias parameters (damping, a low-level command's own PD), which the "dc-motor" ones do not have
+    model = build_sim_model(robot, physics_hz=contract.control.physics_hz, colliders=contract.control.colliders,
+                            actuator="clamped").model
     indexed = RobotModel(spec=robot.spec, model=model, mjcf_path=robot.mjcf_path)
     buffer = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
     mujoco.mj_saveModel(model, None, buffer)

@@ -13,11 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ufo_core import rotations
 from ufo_core.deploy.link import Publisher, Subscriber
 from ufo_core.deploy.node import Graph, Node, Timing
 from ufo_core.deploy.observation import quat_multiply
 from ufo_core.deploy.wire import Message, MsgType
 from ufo_core.errors import UfoError
+from ufo_core.motion.smoothing import smooth
 
 
 class SourceError(UfoError):
@@ -46,24 +48,23 @@ class Frames:
 
 def motion_frames(root_pos: np.ndarray, root_quat: np.ndarray, joint_pos: np.ndarray, fps: float,
                   hz: float) -> Frames:
-    """The clip resampled to `hz` (linear; quaternions normalised-linear along the shorter arc) with central-
-    difference velocities."""
+    """The clip resampled to `hz` (linear; quaternions normalised-linear along the shorter arc), with the
+    velocities training gives its expert and reference states (`ufo_core.motion.velocity`): differentiated at
+    the clip's own rate, root velocities smoothed by a Gaussian of σ = 2 source frames, then interpolated."""
     t_src = np.arange(len(root_pos)) / fps
     t = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / hz)
     lerp = lambda x: np.stack([np.interp(t, t_src, x[:, i]) for i in range(x.shape[1])], axis=1)  # noqa: E731
-    quat = root_quat.copy()
-    for i in range(1, len(quat)):  # one hemisphere, so interpolation takes the short way
-        if np.dot(quat[i], quat[i - 1]) < 0:
-            quat[i] = -quat[i]
+    quat = rotations.make_continuous(root_quat.astype(np.float64))  # one hemisphere: the short way
+    if len(t_src) == 1:
+        zero = np.zeros_like
+        return Frames(root_pos.copy(), quat, joint_pos.copy(), zero(root_pos), zero(root_pos), zero(joint_pos), hz)
+    dt = 1.0 / fps
+    lin = smooth(np.gradient(root_pos, dt, axis=0))
+    ang = smooth(rotations.angular_velocity(quat, dt))
+    joint_vel = np.gradient(joint_pos, dt, axis=0)
     quat = lerp(quat)
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
-    pos, joints = lerp(root_pos), lerp(joint_pos)
-    if len(t) == 1:
-        zero = np.zeros_like
-        return Frames(pos, quat, joints, zero(pos), zero(pos), zero(joints), hz)
-    dq = quat_multiply(np.gradient(quat, 1.0 / hz, axis=0), quat * [1, -1, -1, -1])  # q̇ q*: ω/2 in the world
-    return Frames(pos, quat, joints, np.gradient(pos, 1.0 / hz, axis=0), 2.0 * dq[:, 1:],
-                  np.gradient(joints, 1.0 / hz, axis=0), hz)
+    return Frames(lerp(root_pos), quat, lerp(joint_pos), lerp(lin), lerp(ang), lerp(joint_vel), hz)
 
 
 def goal_frames(root_pos: np.ndarray, root_quat: np.ndarray, joint_pos: np.ndarray, hz: float,

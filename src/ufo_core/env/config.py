@@ -59,8 +59,13 @@ class EnvConfig(StrictModel):
     #: control steps between simulator health checks (overflow, non-finite state); each check waits for the GPU
     check_every: int = Field(100, ge=1)
     threads: int | None = None  # CPU backend threads (default: all cores)
-    #: training-model colliders: "fitted" primitives, or "capsules" only (faster in MuJoCo-Warp; docs/environment.md)
-    colliders: Literal["fitted", "capsules"] = "fitted"
+    #: training-model colliders: "fitted" primitives, or "capsules" only (faster in MuJoCo-Warp; docs/environment.md).
+    #: Capsules by default: on the 40 LAFAN1 G1 clips 22.5 % of frames self-penetrate by > 1 cm with them, 31.7 %
+    #: with fitted primitives, 19.2 % with the reference's capsule G1 (benchmarks/env_parity.py)
+    colliders: Literal["fitted", "capsules"] = "capsules"
+    #: joint torque limit: "dc-motor" (the reference's: the limit falls linearly from the effort limit at rest
+    #: to 0 at the velocity limit when pushing along the motion) or "clamped" (the effort limit at any speed)
+    actuator: Literal["dc-motor", "clamped"] = "dc-motor"
 
     @property
     def decimation(self) -> int:

@@ -42,7 +42,8 @@ class HumanoidEnv:
         library's training split by default. Evaluation passes the clips it scores, e.g. a test split."""
         self.cfg = cfg
         self.spec = robot.spec
-        self.sim = sim or build_sim_model(robot, physics_hz=cfg.physics_hz, colliders=cfg.colliders)
+        self.sim = sim or build_sim_model(robot, physics_hz=cfg.physics_hz, colliders=cfg.colliders,
+                                              actuator=cfg.actuator)
         self.robot = RobotModel(spec=robot.spec, model=self.sim.model, mjcf_path=robot.mjcf_path)
         self.backend = backend or make_backend(self.sim, cfg.num_envs, cfg.backend, threads=cfg.threads)
         self.device = self.backend.device
@@ -98,7 +99,11 @@ class HumanoidEnv:
         return low + (high - low) * torch.rand(shape, generator=self.generator, device=self.device)
 
     def _randomize_model(self) -> None:
-        """Start-up randomisation of per-world model parameters (torso COM, link masses, friction)."""
+        """Start-up randomisation of per-world model parameters (torso COM, link masses, friction).
+
+        Friction, as the reference's (mjlab's geom_friction, absolute, axis 0): one uniform draw per world and
+        robot geom. The training model's geoms have priority 0 (`build_sim_model`), so MuJoCo gives a
+        robot-floor contact the larger of the geom's draw and the floor's 1.0: contacts stay in [1, 1.25]."""
         dr, N = self.cfg.domain_rand, self.num_envs
         if dr.com_offset:
             ipos = self.backend.model_field("body_ipos").to(self.device)
@@ -227,21 +232,32 @@ class HumanoidEnv:
         qvel[:, self.dof_addr] = m.joint_vel[f]
 
     def _reset(self, ids: torch.Tensor) -> None:
+        """Start worlds `ids` from motion frames: the sampler draws a 10 s window per world (fixed dataset
+        ratio, priority within), the frame is uniform inside it (the reference's draw, whose motions were
+        such windows). A share `lie_down_prob` of them is laid down (`_lie_down`)."""
         n_ids = ids.numel()
         qpos, qvel = self._default_state(n_ids)
         if self.motions is not None:
-            clips = torch.as_tensor(self.sampler.sample(n_ids), device=self.device)
-            frames = (torch.rand(n_ids, generator=self.generator, device=self.device)
-                      * self.motions.length[clips]).long()
-            self._frame_state(qpos, qvel, self.motions.flat_index(clips, frames))
+            windows = torch.as_tensor(self.sampler.sample(n_ids), device=self.device)
+            u = torch.rand(n_ids, generator=self.generator, device=self.device)
+            flat = self.motions.flat_index(*self.motions.window_frames(windows, u))
+            self._frame_state(qpos, qvel, flat)
             lying = torch.rand(n_ids, generator=self.generator, device=self.device) < self.cfg.lie_down_prob
             if lying.any():
-                sign = torch.where(torch.rand(n_ids, generator=self.generator, device=self.device) < 0.5, -1.0, 1.0)
-                tilt = quat.about_x(sign * torch.pi / 2)
-                qpos[lying, 3:7] = quat.multiply(tilt[lying], qpos[lying, 3:7])
-                qpos[lying, 2] = self.cfg.lie_down_height_fraction * self.spec.standing_height
-                qvel[lying, :6] = 0.0
+                self._lie_down(qpos, qvel, lying, flat)
         self._start_episodes(ids, qpos, qvel)
+
+    def _lie_down(self, qpos: torch.Tensor, qvel: torch.Tensor, lying: torch.Tensor, flat: torch.Tensor) -> None:
+        """The reference's fall states: the root at `lie_down_height_fraction` of the standing height and
+        turned by 90° about the world x axis, one sign (±) for every lying world of this reset call; joints,
+        and the root's world-frame linear and angular velocities, stay the frame's."""
+        sign = torch.where(torch.rand(1, generator=self.generator, device=self.device) < 0.5, -1.0, 1.0)
+        tilt = quat.about_x(sign * torch.pi / 2)  # (1, 4)
+        rows = torch.nonzero(lying).flatten()
+        qpos[rows, 3:7] = quat.multiply(tilt.expand(rows.numel(), 4), qpos[rows, 3:7])
+        qpos[rows, 2] = self.cfg.lie_down_height_fraction * self.spec.standing_height
+        # the free joint's angular velocity is in the root frame: re-express the frame's world ω in the new one
+        qvel[rows, 3:6] = quat.rotate_inverse(qpos[rows, 3:7], self.motions.root_ang_vel[flat[rows]])
 
     def _start_episodes(self, ids: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         n_ids = ids.numel()

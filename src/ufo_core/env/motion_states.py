@@ -1,7 +1,9 @@
 """Motion frames as flat tensors on the env device: reset states and reference observations.
 
 All training clips of a MotionLibrary (already at the control rate) are concatenated, with per-clip start
-offsets and lengths, so a batch of (clip, frame) draws is one gather.
+offsets and lengths, so a batch of (clip, frame) draws is one gather. The clips' 10 s windows
+(`ufo_core.motion.windows`), which the sampler's ids index, are kept beside them. Velocities are the import's
+(`ImportedClip.velocities`: differentiated at the source rate, body and root ones smoothed).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import torch
 from ufo_core import rotations
 from ufo_core.env import observations as ob
 from ufo_core.env import quat
-from ufo_core.motion.library import LibraryClip
+from ufo_core.motion.library import LibraryClip, MotionLibrary
 
 
 @dataclass
@@ -31,33 +33,48 @@ class MotionStates:
     body_quat: torch.Tensor  # (F, B, 4)
     body_lin_vel: torch.Tensor  # (F, B, 3)
     body_ang_vel: torch.Tensor  # (F, B, 3)
+    window_clip: torch.Tensor  # (W,) clip of each 10 s window (the sampler's ids index windows)
+    window_start: torch.Tensor  # (W,) its first frame in the clip
+    window_length: torch.Tensor  # (W,) its frames
 
     @classmethod
     def from_clips(cls, clips: list[LibraryClip], device: torch.device) -> MotionStates:
         if not clips:
             raise ValueError("no motion clips to build reset states from")
-        parts: dict[str, list[np.ndarray]] = {k: [] for k in cls.__dataclass_fields__ if k not in ("start", "length")}
+        per_frame = [k for k in cls.__dataclass_fields__ if k not in ("start", "length") and not k.startswith("window")]
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in per_frame}
         for c in clips:
-            clip, bodies = c.clip, c.data.bodies
+            clip, bodies, vel = c.clip, c.data.bodies, c.data.velocities
             parts["root_pos"].append(clip.root_pos)
             parts["root_quat"].append(clip.root_quat)
-            parts["root_lin_vel"].append(clip.root_lin_vel())
-            parts["root_ang_vel"].append(clip.root_ang_vel())
+            parts["root_lin_vel"].append(vel.root_lin)
+            parts["root_ang_vel"].append(vel.root_ang)
             parts["joint_pos"].append(clip.joint_pos)
-            parts["joint_vel"].append(clip.joint_vel())
-            pos, q = bodies.pos.astype(np.float64), rotations.normalize(bodies.quat.astype(np.float64))
-            parts["body_pos"].append(pos)
-            parts["body_quat"].append(q)
-            parts["body_lin_vel"].append(np.gradient(pos, clip.dt, axis=0))
-            parts["body_ang_vel"].append(np.stack([rotations.angular_velocity(q[:, b], clip.dt)
-                                                   for b in range(q.shape[1])], axis=1))
+            parts["joint_vel"].append(vel.joint)
+            parts["body_pos"].append(bodies.pos)
+            parts["body_quat"].append(rotations.normalize(bodies.quat.astype(np.float64)))
+            parts["body_lin_vel"].append(vel.body_lin)
+            parts["body_ang_vel"].append(vel.body_ang)
         lengths = np.array([c.clip.num_frames for c in clips])
         tensors = {k: torch.as_tensor(np.concatenate(v), dtype=torch.float32, device=device) for k, v in parts.items()}
+        win = MotionLibrary.windows(clips)
         return cls(start=torch.as_tensor(np.concatenate([[0], np.cumsum(lengths)[:-1]]), device=device),
-                   length=torch.as_tensor(lengths, device=device), **tensors)
+                   length=torch.as_tensor(lengths, device=device), **tensors,
+                   window_clip=torch.as_tensor(win.clip, device=device),
+                   window_start=torch.as_tensor(win.start, device=device),
+                   window_length=torch.as_tensor(win.length, device=device))
 
     def flat_index(self, clip_ids: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
         return self.start[clip_ids] + frames.clamp(max=self.length[clip_ids] - 1)
+
+    def window_frames(self, window_ids: torch.Tensor, u: torch.Tensor, span: int = 1
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(clip ids, frames in the clip): a frame per window, uniform inside it for u ∈ [0, 1), among the
+        window's frames from which `span` consecutive frames stay inside it (its first frame when the window
+        is shorter than `span`)."""
+        room = (self.window_length[window_ids] - span + 1).clamp(min=1)
+        frames = self.window_start[window_ids] + (u * room).long().clamp(max=room - 1)
+        return self.window_clip[window_ids], frames
 
     def to(self, device: torch.device) -> MotionStates:
         """A copy on `device`: the learner keeps one when the simulator runs elsewhere, so that expert batches

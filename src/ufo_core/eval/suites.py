@@ -108,7 +108,8 @@ class TrackingEpisodes:
         q, q_ref = rollout.qpos[:, 1:, addr], self.reference[:, 1:, addr]
         results = metrics.tracking_metrics(q, q_ref, rollout.qpos[:, 1:, :3], self.reference[:, 1:, :3],
                                            standing_height=env.spec.standing_height, lengths=self.lengths - 1,
-                                           criteria=fall, **self.labels)
+                                           criteria=fall, root_quat=rollout.qpos[:, 1:, 3:7],
+                                           root_quat_ref=self.reference[:, 1:, 3:7], dt=env.dt, **self.labels)
         return results, rollout, metrics.joint_abs_error(q, q_ref)
 
     def clip_means(self, results: list[metrics.TrackingResult], field: str) -> tuple[np.ndarray, np.ndarray]:
@@ -183,6 +184,8 @@ class Evaluator:
         start = m.start[clip_ids]  # the reference's protocol: each goal's episode starts at its clip's frame 0
         goal_obs = {k: v.to(run.device) for k, v in env.reference_observations(goal_flat, still=True).items()}
         target = torch.tensor([g.joint_pos for g in goals])
+        goal_height = torch.tensor([g.root_height for g in goals])
+        goal_quat = torch.tensor([g.root_quat for g in goals])
         labels = [f"{g.clip}@{g.frame}" for g in goals]
         agents = self._agents(env)
         out: dict[str, Any] = {"goals": labels, "steps": s.goal_steps, "threshold": s.goal_threshold,
@@ -193,7 +196,10 @@ class Evaluator:
             rollout = run_episodes(env, self._policy(agent, env), z, s.goal_steps, start_frames=start,
                                    device=run.device)
             results = metrics.goal_reaching(rollout.qpos[:, 1:, env.qpos_addr.cpu()], target,
-                                            threshold=s.goal_threshold, labels=labels)
+                                            root=rollout.qpos[:, 1:, :3], goal_root_height=goal_height,
+                                            standing_height=env.spec.standing_height, dt=env.dt,
+                                            threshold=s.goal_threshold, labels=labels, criteria=s.fall,
+                                            root_quat=rollout.qpos[:, 1:, 3:7], goal_root_quat=goal_quat)
             out["policies"][name] = {"summary": metrics.aggregate_goals(results),
                                      "episodes": [r.to_dict() for r in results], "seconds": rollout.seconds}
             if name == "trained":
@@ -239,8 +245,12 @@ class Evaluator:
             rollout = run_episodes(env, self._policy(agent, env), z, s.reward_steps, device=run.device,
                                    record=per_world)
             returns = rollout.recorded.sum(1)
+            posture = metrics.posture_metrics(rollout.qpos[:, 1:, :3], standing_height=env.spec.standing_height,
+                                              dt=env.dt, criteria=s.fall, labels=out["rewards"])
             out["policies"][name] = {"returns": dict(zip(out["rewards"], returns.tolist(), strict=True)),
-                                     "mean_return": float(returns.mean()), "seconds": rollout.seconds}
+                                     "mean_return": float(returns.mean()),
+                                     "posture": metrics.aggregate_posture(posture),
+                                     "episodes": [r.to_dict() for r in posture], "seconds": rollout.seconds}
             if name == "trained":
                 recording = Recording(out["rewards"], rollout.qpos, None,
                                       torch.full((len(rewards),), s.reward_steps + 1), rollout.recorded)

@@ -1,7 +1,8 @@
 """Content-addressed cache of imported motion files.
 
 The key hashes everything the cached arrays depend on: the file's bytes, the reader, the fps given for files
-that state none, the robot spec and its MJCF, the control rate and the cache format version. An entry is one
+that state none, the robot spec and its MJCF, the control rate and the cache format version (2: the clip's
+velocities, differentiated at the source rate and smoothed, are stored with it). An entry is one
 uncompressed NPZ written to a temporary name and renamed into place, so a failed or interrupted import never
 leaves a partial entry, and a changed input can never hit a stale one.
 """
@@ -21,16 +22,22 @@ from ufo_core.atomic import atomic_output
 from ufo_core.motion.clip import MotionClip
 from ufo_core.motion.kinematics import BodyTrajectory
 from ufo_core.motion.validate import ClipReport
+from ufo_core.motion.velocity import ClipVelocities
 from ufo_core.robot.model import RobotModel
 
 
 @dataclass(frozen=True)
 class ImportedClip:
-    """A clip at the control rate with its forward kinematics and what validation measured on the original."""
+    """A clip at the control rate with its forward kinematics, its velocities (from the source rate,
+    `ufo_core.motion.velocity`) and what validation measured on the original."""
 
     clip: MotionClip
     bodies: BodyTrajectory
+    velocities: ClipVelocities
     report: ClipReport
+
+
+_VELOCITIES = ("root_lin", "root_ang", "joint", "body_lin", "body_ang")
 
 
 def default_cache_dir() -> Path:
@@ -82,7 +89,9 @@ class MotionCache:
                                   joint_pos=npz[f"{i}/joint_pos"], synthetic=meta["synthetic"])
                 bodies = BodyTrajectory(pos=npz[f"{i}/body_pos"], quat=npz[f"{i}/body_quat"],
                                         foot_z=npz[f"{i}/foot_z"])
-                out.append(ImportedClip(clip=clip, bodies=bodies, report=ClipReport(**meta["report"])))
+                velocities = ClipVelocities(**{k: npz[f"{i}/vel_{k}"] for k in _VELOCITIES})
+                out.append(ImportedClip(clip=clip, bodies=bodies, velocities=velocities,
+                                        report=ClipReport(**meta["report"])))
             return out
 
     def store(self, key: str, clips: list[ImportedClip], source: Path) -> Path:
@@ -97,6 +106,7 @@ class MotionCache:
                            f"{i}/body_pos": c.bodies.pos.astype(np.float32),  # float32: half the size
                            f"{i}/body_quat": c.bodies.quat.astype(np.float32),
                            f"{i}/foot_z": c.bodies.foot_z})
+            arrays.update({f"{i}/vel_{k}": getattr(c.velocities, k) for k in _VELOCITIES})
         with atomic_output(path) as tmp, tmp.open("wb") as fh:
             np.savez(fh, **arrays)
         return path

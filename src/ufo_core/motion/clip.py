@@ -1,7 +1,7 @@
 """Motion clip data: what readers return (`RawMotion`) and what the rest of ufo uses (`MotionClip`).
 
-A clip is one motion of a source: a file, or one entry of a multi-motion pickle. Training windows are cut
-from clips later, by the sampler and environment.
+A clip is one motion of a source: a file, or one entry of a multi-motion pickle. Training windows (10 s) are
+cut from clips later, when resets and expert batches draw them (`ufo_core.motion.windows`).
 """
 
 from __future__ import annotations
@@ -93,6 +93,8 @@ class MotionClip:
         return 1.0 / self.fps
 
     def joint_vel(self) -> np.ndarray:
+        """Central differences at this clip's rate, unsmoothed. Reset states and expert observations use the
+        import's velocities instead (`ImportedClip.velocities`: from the source rate, body ones smoothed)."""
         return _gradient(self.joint_pos, self.dt)
 
     def root_lin_vel(self) -> np.ndarray:

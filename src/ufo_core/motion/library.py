@@ -1,14 +1,16 @@
 """The motion library: a manifest's clips imported for one robot at the control rate, with forward
-kinematics, dataset membership and split; the source of reset states and expert batches.
+kinematics, velocities, dataset membership and split; the source of reset states and expert batches, which
+are drawn per 10 s window of the clips (`ufo_core.motion.windows`).
 
-Import pipeline per file: read (MotionSource) → validate and reorder joints → resample to the control rate →
-forward kinematics → content-addressed cache. Files already in the cache are loaded, not recomputed.
+Import pipeline per file: read (MotionSource) → validate and reorder joints → velocities at the source rate →
+resample to the control rate → forward kinematics → content-addressed cache. Files already in the cache are
+loaded, not recomputed.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +29,8 @@ from ufo_core.motion.kinematics import BodyTrajectory, forward_kinematics
 from ufo_core.motion.manifest import ClipRecord, DatasetEntry, Manifest
 from ufo_core.motion.resample import resample
 from ufo_core.motion.validate import ClipReport, conform, measure
+from ufo_core.motion.velocity import resample_velocities, source_velocities
+from ufo_core.motion.windows import Windows, clip_windows
 from ufo_core.robot.model import RobotModel
 
 SYNTHETIC_DATASET = "synthetic"
@@ -53,12 +57,17 @@ class LibraryClip:
 
 
 def import_clip(clip: MotionClip, report: ClipReport, robot: RobotModel, control_hz: float) -> ImportedClip:
-    """Resample a validated clip to the control rate and add its forward kinematics. Body poses are derived
-    data for observations and are kept in float32, as in the cache, so a cold and a warm import agree."""
+    """Resample a validated clip to the control rate and add its forward kinematics and velocities. The
+    velocities are differentiated (and the body ones smoothed) at the clip's own rate, then resampled
+    (`ufo_core.motion.velocity`). Body poses and velocities are derived data for observations and are kept in
+    float32, as in the cache, so a cold and a warm import agree."""
     at_rate = resample(clip, control_hz)
     fk = forward_kinematics(robot, at_rate)
+    source_fk = fk if at_rate is clip else forward_kinematics(robot, clip)
+    vel = resample_velocities(source_velocities(clip, source_fk), clip.fps, control_hz)
+    velocities = replace(vel, body_lin=vel.body_lin.astype(np.float32), body_ang=vel.body_ang.astype(np.float32))
     bodies = BodyTrajectory(pos=fk.pos.astype(np.float32), quat=fk.quat.astype(np.float32), foot_z=fk.foot_z)
-    return ImportedClip(clip=at_rate, bodies=bodies, report=report)
+    return ImportedClip(clip=at_rate, bodies=bodies, velocities=velocities, report=report)
 
 
 def import_file(path: Path, robot: RobotModel, *, source, fps: float | None, control_hz: float,
@@ -123,17 +132,26 @@ class MotionLibrary:
         return [c for c in self.clips if c.split == name]
 
     def train_sampler(self, *, seed: int, sampler: str = "fixed-ratio"):
-        """A Sampler over the training clips with the manifest's dataset ratio; clip ids index `split("train")`."""
+        """A Sampler over the 10 s windows of the training clips with the manifest's dataset ratio; its ids
+        index `windows(split("train"))`."""
         return self.sampler_over(self.split("train"), seed=seed, weights=self.weights, sampler=sampler)
+
+    @staticmethod
+    def windows(clips: list[LibraryClip]) -> Windows:
+        """The 10 s windows of `clips` (`ufo_core.motion.windows`): the units a sampler over them draws."""
+        return clip_windows(clips)
 
     def sampler_over(self, clips: list[LibraryClip], *, seed: int, weights: dict[str, float] | None = None,
                      sampler: str = "fixed-ratio"):
-        """A Sampler over `clips` (ids index that list); datasets weigh `weights`, equally when None."""
+        """A Sampler over the 10 s windows of `clips` (ids index `windows(clips)`, each window in its clip's
+        dataset), so that a clip weighs by its number of windows, as in the reference, whose motions were
+        windows; datasets weigh `weights`, equally when None."""
         from ufo_core.registry import get_registry
 
         names = list(weights) if weights is not None else sorted({c.dataset for c in clips})
         share = [weights[n] for n in names] if weights is not None else [1.0] * len(names)
-        return get_registry().sampler(sampler)([names.index(c.dataset) for c in clips], share, seed=seed)
+        window_dataset = [names.index(clips[c].dataset) for c in self.windows(clips).clip]
+        return get_registry().sampler(sampler)(window_dataset, share, seed=seed)
 
 
 def _check_training_clips(manifest: Manifest, clips: list[LibraryClip]) -> None:

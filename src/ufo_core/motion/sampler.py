@@ -1,8 +1,12 @@
-"""Clip sampling for resets and expert batches: a fixed dataset ratio, priorities only within a dataset.
+"""Sampling for resets and expert batches: a fixed dataset ratio, priorities only within a dataset.
 
 Skill injection (e.g. 95 % LAFAN1, 5 % cartwheels) must keep each dataset's share whatever the priorities do:
 merged prioritised sampling across datasets let one dataset crowd out the other and diverged in the paper.
-So a draw picks the dataset from the fixed categorical ratio first, then a clip by priority inside it.
+So a draw picks the dataset from the fixed categorical ratio first, then a unit by priority inside it.
+
+The units are whatever the caller numbers: the motion library passes the 10 s windows of its clips
+(`ufo_core.motion.windows`), the unit the reference drew and evaluation scores, so a 60 s clip has six
+shares to a 10 s clip's one. The constructor's and methods' `clip` names are kept for the plugin protocol.
 """
 
 from __future__ import annotations
@@ -19,6 +23,10 @@ class SamplerError(UfoError, ValueError):
     """The clips and dataset weights leave nothing to draw, or a saved state does not fit. A UfoError, so a
     command reports it as bad input without a traceback; a ValueError, as it was before, for callers that
     catch that."""
+
+
+#: what a saved state's priorities are per (states without it are per clip, from before windows)
+UNIT = "window-10s"
 
 
 class FixedRatioSampler:
@@ -61,17 +69,23 @@ class FixedRatioSampler:
         self.priorities[np.asarray(clip_ids, dtype=int)] = priorities
 
     def state_dict(self) -> dict:
-        return {"priorities": self.priorities.copy(), "rng": self._rng.bit_generator.state}
+        return {"priorities": self.priorities.copy(), "rng": self._rng.bit_generator.state, "unit": UNIT}
 
     def load_state_dict(self, state: dict) -> None:
         if state["priorities"].shape != self.priorities.shape:
-            raise SamplerError(f"sampler state has {state['priorities'].size} clip priorities, this library has "
-                               f"{self.priorities.size} clips: resume with the run's own data")
+            if state.get("unit") != UNIT:
+                raise SamplerError(f"sampler state has {state['priorities'].size} clip priorities from a ufo that "
+                                   f"drew whole clips; this ufo draws 10 s windows ({self.priorities.size} here), "
+                                   "so the run cannot resume with it: resume with the ufo that wrote it, or start "
+                                   "a new run")
+            raise SamplerError(f"sampler state has {state['priorities'].size} window priorities, this library has "
+                               f"{self.priorities.size} windows (10 s windows of its clips): resume with the run's "
+                               "own data")
         self.priorities = np.asarray(state["priorities"], dtype=float).copy()
         self._rng.bit_generator.state = state["rng"]
 
     def probabilities(self) -> np.ndarray:
-        """Probability of each clip per draw: w_d · π_c / Σ_{c' in d} π_c'."""
+        """Probability of each unit (window) per draw: w_d · π_c / Σ_{c' in d} π_c'."""
         out = np.zeros(self.clip_dataset.size)
         for d, members in enumerate(self._members):
             if members.size:

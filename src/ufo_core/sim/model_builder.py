@@ -1,10 +1,28 @@
 """Build the simulation model for a robot from its RobotSpec.
 
 Both backends step this one model, so they simulate the same robot: the MJCF's own actuators are replaced
-by one PD position actuator per control joint (Kp, Kd from the spec, torque clamped to ± the effort limit),
+by one PD actuator per control joint (Kp, Kd from the spec; its torque limit is the `actuator` model below),
 joint armature and friction come from the spec, the physics rate is set, a floor is added where the MJCF has
 none, and a net contact-force sensor is attached to each body the environment watches (feet, contact and
-undesired-contact bodies). For training, mesh colliders are replaced by fitted primitives and visual
+undesired-contact bodies).
+
+Actuator models (`actuator`). "dc-motor" (the default, the reference's: mjlab's DC-motor actuator with
+saturation effort = effort limit = the spec's effort limit τ and the spec's velocity limit v_max) bounds the
+PD torque by a torque–speed line: at actuator velocity v the torque lies in
+[max(−τ, −τ − τ·v/v_max), min(τ, τ − τ·v/v_max)], so a hip (139 N·m, 20 rad/s) turning at 10 rad/s can push
+on with at most 69.5 N·m while braking keeps the full 139 N·m. It is MuJoCo's own `dcmotor` actuator with its
+on-board PD controller (input "pos"): motor constant K = 1, resistance R = v_max/τ and drive-voltage limit
+V_max = v_max, whence stall torque K·V_max/R = τ and no-load speed V_max/K = v_max; the controller's voltage
+(R/K)·PD + K·v cancels the back-EMF, so below the limits the torque is exactly the PD law, and the
+forcerange ±τ clamps the rest. Both MuJoCo and MuJoCo-Warp evaluate it inside the step, with its velocity
+derivative in the implicit integrator. "clamped" is a position actuator whose PD torque is clamped to ±τ
+at any speed.
+
+Contacts. Every robot geom gets priority 0, so that MuJoCo combines a robot-floor contact's friction as the
+element-wise maximum of the two geoms' (the floor's is 1), as in the reference, whose geoms all keep
+MuJoCo's defaults; Menagerie's G1 gives its foot spheres priority 1 and friction 0.6, which would make
+0.6 (or a randomised draw) the feet's friction alone. Contact dimensions stay the MJCF's (3 on G1, as in
+the reference). For training, mesh colliders are replaced by fitted primitives and visual
 geometry is dropped (`ufo_core.robot.simplify`); the rendering model keeps the meshes. `colliders` picks
 the style of the training model's colliders: "fitted" (capsules, boxes, and the MJCF's own cylinders and
 spheres) or "capsules" (boxes and cylinders turned into capsules and spheres, the feet's soles into rows of
@@ -19,6 +37,7 @@ collision (`SimModel.excluded_pairs` lists them); the reference model excludes t
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import mujoco
 import numpy as np
@@ -33,6 +52,11 @@ SOLVER_ITERATIONS, LINESEARCH_ITERATIONS = 100, 50
 _FORCE_NET = (2, 3, 1)  # contact sensor intprm: data = force, reduce = net force, one result
 #: MuJoCo's net contact-force sensor reports the force the body exerts (world frame); ufo reports the force on it.
 CONTACT_SENSOR_SIGN = -1.0
+#: The PD actuator's torque limit (module docstring).
+ActuatorModel = Literal["dc-motor", "clamped"]
+ACTUATOR_MODELS: tuple[str, ...] = get_args(ActuatorModel)
+#: DC motor constant K (N·m/A = V·s/rad) of the "dc-motor" actuators; any positive value gives the same torques.
+DC_MOTOR_CONSTANT = 1.0
 
 
 @dataclass(frozen=True)
@@ -65,9 +89,12 @@ def foot_bodies(robot: RobotModel) -> tuple[str, ...]:
 
 
 def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_training: bool = True,
-                    colliders: ColliderStyle = "fitted") -> SimModel:
+                    colliders: ColliderStyle = "fitted", actuator: ActuatorModel = "dc-motor") -> SimModel:
     """The simulation model of `robot` (module docstring). `colliders` applies to the training model only;
-    the rendering model (`for_training=False`) keeps the MJCF's own geometry."""
+    the rendering model (`for_training=False`) keeps the MJCF's own geometry. `actuator`: "dc-motor" or
+    "clamped" (module docstring)."""
+    if actuator not in ACTUATOR_MODELS:
+        raise ValueError(f"unknown actuator model '{actuator}' (choose from {', '.join(ACTUATOR_MODELS)})")
     if for_training:
         from ufo_core.robot.simplify import simplify_collisions
 
@@ -80,8 +107,8 @@ def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_trainin
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
     spec.option.iterations = SOLVER_ITERATIONS
     spec.option.ls_iterations = LINESEARCH_ITERATIONS
-    for actuator in list(spec.actuators):
-        spec.delete(actuator)
+    for old in list(spec.actuators):
+        spec.delete(old)
     for sensor in list(spec.sensors):
         spec.delete(sensor)
     joints = {j.name: j for j in spec.joints}
@@ -94,13 +121,19 @@ def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_trainin
         kp, kd, effort = float(rs.kp[i]), float(rs.kd[i]), float(joint.effort_limit)
         act = spec.add_actuator(name=f"pd_{joint.name}", target=joint.name,
                                 trntype=mujoco.mjtTrn.mjTRN_JOINT)
-        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-        act.gainprm[0] = kp
-        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        act.biasprm[:3] = [0.0, -kp, -kd]
+        if actuator == "dc-motor":
+            _set_dc_motor(act, kp=kp, kd=kd, effort=effort, velocity=float(joint.velocity_limit))
+        else:
+            act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+            act.gainprm[0] = kp
+            act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            act.biasprm[:3] = [0.0, -kp, -kd]
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-effort, effort]
+    for geom in spec.geoms:
+        if geom.parent.name != spec.worldbody.name:
+            geom.priority = 0
     if not any(g.type == mujoco.mjtGeom.mjGEOM_PLANE for g in spec.worldbody.geoms):
         spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05])
     bodies = watched_bodies(robot)
@@ -115,6 +148,14 @@ def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_trainin
                     for b in bodies])
     return SimModel(model=model, physics_hz=physics_hz, sensor_bodies=bodies, contact_sensor_adr=adr,
                     excluded_pairs=excluded)
+
+
+def _set_dc_motor(act: mujoco.MjsActuator, *, kp: float, kd: float, effort: float, velocity: float) -> None:
+    """A MuJoCo `dcmotor` with a PD position controller whose torque–speed line runs from `effort` at rest
+    to 0 at `velocity` (module docstring); no inductance, thermal model, cogging or friction."""
+    k = DC_MOTOR_CONSTANT
+    act.set_to_dcmotor(motorconst=[k, k], resistance=k * k * velocity / effort,
+                       controller=[kp, 0.0, kd, 0.0, 0.0, k * velocity], ctrlspec=int(mujoco.mjtCtrlInput.mjINPUT_POS))
 
 
 def _overlapping_pairs(model: mujoco.MjModel, robot: RobotModel) -> list[tuple[str, str]]:

@@ -26,6 +26,32 @@ RESUMABLE_TRAIN_KEYS = ("env_steps", "max_seconds", "log_every", "checkpoint_eve
                         "dist_timeout_s", "cuda_graphs", "torch_threads", "tf32")
 
 
+#: Environment steps a run of each preset needs before its policy can be judged: the reference's paper FB run
+#: (192 M, dossier 1.3), for every preset, since the task does not get easier with a smaller network (`tiny` is a
+#: pipeline check with no budget of its own). A preset not named here gets the reference's.
+REFERENCE_ENV_STEPS = 192_000_000
+PRESET_BUDGETS: dict[str, int] = {"paper": REFERENCE_ENV_STEPS, "24gb": REFERENCE_ENV_STEPS,
+                                  "tiny": REFERENCE_ENV_STEPS}
+#: a run shorter than this share of its preset's budget is reported as too short to judge
+JUDGE_FRACTION = 0.05
+
+
+def preset_budget(preset: str | None) -> int:
+    return PRESET_BUDGETS.get(preset or "", REFERENCE_ENV_STEPS)
+
+
+def too_short_to_judge(preset: str | None, env_steps: int) -> str | None:
+    """A sentence saying the run is too short to judge, with the numbers, when `env_steps` is below
+    `JUDGE_FRACTION` of the preset's budget; None otherwise."""
+    budget = preset_budget(preset)
+    if env_steps >= JUDGE_FRACTION * budget:
+        return None
+    return (f"Too short to judge: {env_steps:,} env steps are {100 * env_steps / budget:.2g} % of the "
+            f"{preset or 'run'} preset's budget ({budget:,}, the reference's paper FB run); below "
+            f"{100 * JUDGE_FRACTION:g} % of it ({int(JUDGE_FRACTION * budget):,}) losing to the baselines says nothing "
+            "about the algorithm.")
+
+
 class TrainConfig(StrictModel):
     """The algorithm-agnostic schedule. Defaults are the reference's single-GPU numbers (dossier 1.3-1.4)."""
 

@@ -1,9 +1,11 @@
 """Expert windows: runs of consecutive motion frames as observations in the environment's layout.
 
 Algorithms use them for the discriminator, for expert-window latents and for expert-tracking rollouts.
-Clips are drawn with the environment sampler's probabilities, so the manifest's fixed dataset ratio holds for
-expert data too (the reference drew expert windows by merged priorities, which ignored the ratio), and
-priorities set by evaluation steer expert data the same way they steer resets.
+The clips' 10 s windows are drawn with the environment sampler's probabilities, so the manifest's fixed dataset
+ratio holds for expert data too (the reference drew expert windows by merged priorities, which ignored the
+ratio), and priorities set by evaluation steer expert data the same way they steer resets. A run starts
+uniformly inside its 10 s window and stays inside it, as the reference's did inside its motions (which were
+such windows).
 
 Everything happens on the learner's device: the motion frames are copied there when the simulator runs
 elsewhere, and clips are drawn by inverse CDF on the device, so that an update never waits for the host.
@@ -30,8 +32,8 @@ class ExpertMotions:
         self._priorities: np.ndarray | None = None  # the sampler priorities `_cdf` was built from
         self._cdf = torch.zeros(0)
 
-    def _clip_cdf(self) -> torch.Tensor:
-        """The cumulative clip probabilities on the device, rebuilt when evaluation changed the priorities."""
+    def _window_cdf(self) -> torch.Tensor:
+        """The cumulative window probabilities on the device, rebuilt when evaluation changed the priorities."""
         sampler = self.env.sampler
         if self._priorities is None or not np.array_equal(self._priorities, sampler.priorities):
             self._priorities = np.array(sampler.priorities, copy=True)
@@ -40,14 +42,13 @@ class ExpertMotions:
         return self._cdf
 
     def windows(self, n: int, length: int) -> dict[str, torch.Tensor]:
-        """n windows of `length` consecutive frames: each key has shape (n, length, dim). A window starts
-        uniformly inside its clip; clips shorter than the window repeat their last frame."""
+        """n runs of `length` consecutive frames: each key has shape (n, length, dim). A run starts uniformly
+        where it fits inside its 10 s window; a clip shorter than the run repeats its last frame."""
         m, dev = self.motions, self.device
-        cdf = self._clip_cdf()
+        cdf = self._window_cdf()
         u = torch.rand(n, generator=self.generator, device=dev, dtype=torch.float64)
-        clips = torch.searchsorted(cdf, u, right=True).clamp(max=cdf.numel() - 1)
-        room = (m.length[clips] - length + 1).clamp(min=1)
-        start = (torch.rand(n, generator=self.generator, device=dev) * room).long()
+        windows = torch.searchsorted(cdf, u, right=True).clamp(max=cdf.numel() - 1)
+        clips, start = m.window_frames(windows, torch.rand(n, generator=self.generator, device=dev), span=length)
         frames = start[:, None] + torch.arange(length, device=dev)
         flat = m.flat_index(clips[:, None].expand(-1, length).reshape(-1), frames.reshape(-1))
         obs = m.observations(flat, self.default_pos)

@@ -216,29 +216,40 @@ class ReplayBuffer:
         return flat // self.num_envs, flat % self.num_envs
 
     def state_dict(self) -> dict:
-        state = {"fields": dict(self.fields), "done": self.done, "cursor": self.cursor, "filled": self.filled}
+        """The stored rows; until the ring has wrapped, only the rows written so far (a run checkpointed early
+        in a large buffer writes what it collected, not the empty capacity: a 5.12 M-transition G1 buffer is
+        23 GiB in float32). `slots` records the capacity, so a resume refuses another buffer size."""
+        rows = slice(None) if self.filled == self.slots else slice(0, self.filled)
+        state = {"fields": {k: v[rows] for k, v in self.fields.items()}, "done": self.done[rows],
+                 "cursor": self.cursor, "filled": self.filled, "slots": self.slots}
         if self.terminal_fraction:
-            state["terminal"] = {"fields": dict(self.terminal_fields), "slot": self.terminal_slot,
+            state["terminal"] = {"fields": dict(self.terminal_fields), "slot": self.terminal_slot[rows],
                                  "owner": self.terminal_owner, "cursor": self.terminal_cursor}
         return state
 
     def load_state_dict(self, state: dict) -> None:
+        saved_slots = int(state.get("slots", state["done"].shape[0]))  # checkpoints before 2026-12-23: full rows
         if not self.fields and self.max_bytes is not None:
             self._allocate({k: v[0] for k, v in state["fields"].items()})
-        if state["done"].shape != self.done.shape:
-            raise ValueError(f"replay state has shape {tuple(state['done'].shape)} (slots, worlds), this buffer "
-                             f"{tuple(self.done.shape)}: resume with the run's buffer size and --num-envs")
-        self.fields = {k: v.to(self.device, self.dtype if v.is_floating_point() else v.dtype, copy=True)
-                       for k, v in state["fields"].items()}
-        self.done.copy_(state["done"])
+        if (saved_slots, state["done"].shape[1]) != tuple(self.done.shape):
+            raise ValueError(f"replay state has shape {(saved_slots, state['done'].shape[1])} (slots, worlds), this "
+                             f"buffer {tuple(self.done.shape)}: resume with the run's buffer size and --num-envs")
+        rows = int(state["done"].shape[0])
+        if not self.fields:
+            self._allocate({k: v[0] for k, v in state["fields"].items()})
+        for k, buf in self.fields.items():
+            buf[:rows] = state["fields"][k].to(self.device, buf.dtype)
+            buf[rows:] = 0
+        self.done.zero_()
+        self.done[:rows] = state["done"].to(self.device)
         self.cursor, self.filled = int(state["cursor"]), int(state["filled"])
         if self.terminal_fraction:
-            self._load_terminals(state.get("terminal"))
+            self._load_terminals(state.get("terminal"), rows)
         self._valid_cdf = None
 
-    def _load_terminals(self, state: dict | None) -> None:
-        """The side store from a checkpoint; an empty one for a checkpoint saved without (its terminated rows
-        then stay excluded, as they were when it was saved)."""
+    def _load_terminals(self, state: dict | None, rows: int) -> None:
+        """The side store from a checkpoint (row links for the first `rows` slots, the ones saved); an empty one
+        for a checkpoint saved without (its terminated rows then stay excluded, as they were when saved)."""
         n = self.terminal_capacity
         if state is None:
             self._empty_terminal_store()
@@ -248,7 +259,8 @@ class ReplayBuffer:
                              f"buffer's {n}: resume with the run's buffer size and --num-envs")
         self.terminal_fields = {k: v.to(self.device, self.fields[k].dtype, copy=True)
                                 for k, v in state["fields"].items()}
-        self.terminal_slot = state["slot"].to(self.device, torch.long, copy=True)
+        self.terminal_slot = torch.full(self.done.shape, -1, dtype=torch.long, device=self.device)
+        self.terminal_slot[:rows] = state["slot"].to(self.device, torch.long)
         self.terminal_owner = state["owner"].to(self.device, torch.long, copy=True)
         self.terminal_cursor = int(state["cursor"])
 

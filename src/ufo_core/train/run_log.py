@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import math
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 from ufo_core.atomic import atomic_output
@@ -87,8 +88,18 @@ def read_metrics(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in r.items() if v not in ("", None)} for r in csv.DictReader(f)]
 
 
-def plot_learning_curves(metrics_csv: Path, out: Path, *, exclude: tuple[str, ...] = ("time/",)) -> Path | None:
-    """One panel per logged metric against env steps; None when there is nothing to plot yet."""
+#: the default-pose baseline's metrics in the step-0 row (`ufo_core.train.tracking_eval`): drawn as lines in the
+#: matching eval/ panels, not as panels of their own
+BASELINE = "baseline/default_pose/"
+#: the training-time evaluation's metrics, in the order the plot and the run report show them
+EVAL_ORDER = ("eval/fall_rate", "eval/time_to_fall_s", "eval/time_to_fall_median_s", "eval/upright_share",
+              "eval/root_height_err", "eval/root_rot_err", "eval/mae", "eval/pre_fall_mae", "eval/emd")
+
+
+def plot_learning_curves(metrics_csv: Path, out: Path, *,
+                         exclude: tuple[str, ...] = ("time/", BASELINE, "eval/segments")) -> Path | None:
+    """One panel per logged metric against env steps, the training-time evaluation's first (fall rate, time to
+    fall, upright share, ...; the default pose as a dashed line); None when there is nothing to plot yet."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -98,12 +109,22 @@ def plot_learning_curves(metrics_csv: Path, out: Path, *, exclude: tuple[str, ..
     keys = [k for k in dict.fromkeys(k for r in rows for k in r) if k != STEP and not k.startswith(exclude)]
     if not rows or not keys:
         return None
+    keys = ([k for k in EVAL_ORDER if k in keys] + [k for k in keys if k.startswith("eval/") and k not in EVAL_ORDER]
+            + [k for k in keys if not k.startswith("eval/")])
+    baseline = {k[len(BASELINE):]: v for r in rows for k, v in r.items() if k.startswith(BASELINE)}
+    last_step = max(r[STEP] for r in rows)
     cols = min(4, len(keys))
     nrows = math.ceil(len(keys) / cols)
     fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 2.8 * nrows), squeeze=False)
     for ax, key in zip(axes.flat, keys, strict=False):
         pts = [(r[STEP], r[key]) for r in rows if key in r]
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="." if len(pts) < 30 else None)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="." if len(pts) < 30 else None,
+                label="policy" if key.startswith("eval/") else None)
+        if key.startswith("eval/") and (line := baseline.get(key[len("eval/"):])) is not None:
+            ax.axhline(line, color="grey", ls="--", lw=1, label="default pose")
+            ax.legend(fontsize=6)
+        if last_step > 0:  # one x range for every panel: a metric logged once still sits where it was logged
+            ax.set_xlim(-0.02 * last_step, 1.02 * last_step)
         ax.set_title(key, fontsize=9)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
@@ -116,9 +137,74 @@ def plot_learning_curves(metrics_csv: Path, out: Path, *, exclude: tuple[str, ..
     return out
 
 
-def write_run_report(run_dir: Path, *, title: str, facts: dict[str, str], rows: list[dict[str, float]]) -> Path:
-    """`report.md`: what ran, on what, and where it got to (the last row and the learning-curve plot)."""
+EVAL_LABELS = {"eval/fall_rate": "fall rate", "eval/time_to_fall_s": "time to fall, mean (s)",
+               "eval/time_to_fall_median_s": "time to fall, median (s)", "eval/upright_share": "upright frames",
+               "eval/root_height_err": "root height error (m)", "eval/root_rot_err": "root orientation error (rad)",
+               "eval/mae": "joint MAE (rad)", "eval/pre_fall_mae": "joint MAE before the fall (rad)",
+               "eval/emd": "EMD"}
+
+
+def evaluation_lines(rows: list[dict[str, float]]) -> list[str]:
+    """The run report's evaluation section: the latest training-time evaluation beside the untrained policy
+    (the step-0 evaluation) and the default pose, as a table and in words."""
+    from ufo_core.eval.compare import paragraph
+
+    evals = [r for r in rows if "eval/mae" in r]
+    if not evals:
+        return []
+    first, last = evals[0], evals[-1]
+    start = int(first[STEP]) == 0
+    baseline = {f"eval/{k[len(BASELINE):]}": v for k, v in first.items() if k.startswith(BASELINE)}
+    columns = {"default pose": baseline} if baseline else {}
+    if start:
+        columns["untrained (step 0)"] = first
+    if last is not first or not start:
+        columns[f"policy at {int(last[STEP]):,} env steps"] = last
+    lines = ["## Training-time evaluation", "",
+             f"Tracking of the training clips ({int(last.get('eval/segments', 0))} segments, no randomisation): "
+             "falls are the root below half the standing height while the reference's is not, or 0.5 m from the "
+             "reference root; time to fall counts a segment that never fell at its whole length.", "",
+             "| metric | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
+    for key in EVAL_ORDER:
+        if any(key in c for c in columns.values()):
+            cells = [_cell(key, c.get(key)) for c in columns.values()]
+            lines.append(f"| {EVAL_LABELS[key]} | " + " | ".join(cells) + " |")
+    lines.append("")
+    if last is first and start:
+        lines.append("Only the evaluation before the first step has run (the run ended before `train.eval_every` "
+                     "transitions): the table shows the untrained policy.")
+    elif last is not first:
+        def strip(r: dict[str, float]) -> dict[str, float]:
+            return {k[len("eval/"):]: v for k, v in r.items() if k.startswith("eval/")}
+
+        values = {"trained": strip(last)} | ({"untrained": strip(first)} if start else {}) | \
+                 ({"default_pose": strip(baseline)} if baseline else {})
+        text = paragraph(f"At {int(last[STEP]):,} env steps the policy", values,
+                         ["time_to_fall_s", "fall_rate", "upright_share", "root_height_err", "mae"])
+        lines += [text] if text else []
+    return [*lines, ""]
+
+
+def _cell(key: str, value: float | None) -> str:
+    if value is None:
+        return "–"
+    if key in ("eval/fall_rate", "eval/upright_share"):
+        return f"{100 * value:.0f} %"
+    return f"{value:.3f}"
+
+
+def write_run_report(run_dir: Path, *, title: str, facts: dict[str, str], rows: list[dict[str, float]],
+                     preset: str | None = None, notes: Sequence[str] = ()) -> Path:
+    """`report.md`: what ran, on what, and where it got to: whether it is long enough to judge (against the
+    preset's budget, `ufo_core.train.config.too_short_to_judge`), `notes` (e.g. a schedule that makes no
+    update), the training-time evaluation against its baselines, the last row and the learning-curve plot."""
+    from ufo_core.train.config import too_short_to_judge
+
     lines = [f"# {title}", "", *(f"- **{k}**: {v}" for k, v in facts.items()), ""]
+    verdict = too_short_to_judge(preset, int(rows[-1][STEP]) if rows else 0)
+    if verdict or notes:
+        lines += ["## Summary", "", *([f"**{verdict}**"] if verdict else []), *(f"- {n}" for n in notes), ""]
+    lines += evaluation_lines(rows)
     if rows:
         last = rows[-1]
         lines += ["## Last row of metrics.csv", "", "| metric | value |", "|---|---|"]

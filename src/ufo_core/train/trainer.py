@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -62,6 +63,52 @@ def check_new_run_folder(run_dir: Path, held: list[str] | None = None) -> None:
 
 class NonFiniteError(UfoError):
     """A metric or parameter became NaN/inf; the run stops before the bad state reaches a checkpoint."""
+
+
+NO_UPDATE = "this run makes no update"
+
+
+class ScheduleWarning(UserWarning):
+    """A run whose schedule cannot train what it seems to (no update at all, or a warm-up phase of the agent
+    that outlasts the run)."""
+
+
+def planned_updates(cfg: RunConfig, world_size: int = 1) -> int:
+    """Gradient steps a fresh run makes: `num_updates` per round, one round each time a rank's transition
+    count crosses a multiple of `update_every` after `seed_steps` (the loop's arithmetic, whole vector steps)."""
+    t, vector = cfg.train, cfg.env.num_envs * world_size
+    per_rank = -(-t.env_steps // vector) * cfg.env.num_envs  # the loop stops after the step that reaches the total
+    if per_rank <= t.seed_steps:
+        return 0
+    return t.num_updates * max(0, per_rank // t.update_every - t.seed_steps // t.update_every)
+
+
+def schedule_warnings(cfg: RunConfig, agent_cls: type[Agent], world_size: int = 1) -> list[str]:
+    """What a fresh run of `cfg` will not do although its length suggests it: no gradient step at all (the
+    whole run inside the random-action seed phase, or `num_updates` 0), or a warm-up phase of the agent longer
+    than the run. The phases come from the optional Agent classmethod `warmup_phases(cfg) -> {description:
+    transitions}` (e.g. TeCH's TE-only pretraining): the agent's policy learns only once replay holds that many
+    transitions, counted per rank like `seed_steps`."""
+    t = cfg.train
+    out = []
+    vector = cfg.env.num_envs * world_size
+    per_rank = -(-t.env_steps // vector) * cfg.env.num_envs
+    ranks = f" per rank ({world_size} ranks)" if world_size > 1 else ""
+    if planned_updates(cfg, world_size) == 0:
+        why = ("train.num_updates is 0" if t.num_updates == 0 else
+               f"its {per_rank:,} env steps{ranks} end within the random-action seed phase (train.seed_steps "
+               f"{t.seed_steps:,}, updates every {t.update_every:,})")
+        first = (t.seed_steps // t.update_every + 1) * t.update_every * world_size
+        out.append(f"{NO_UPDATE}: {why}, so its checkpoint is the untrained policy; raise --env-steps to at "
+                   f"least {first:,} or lower train.seed_steps")
+    phases = getattr(agent_cls, "warmup_phases", None)
+    if phases is not None:
+        agent_cfg = agent_cls.Config.from_data(cfg.agent, source="agent")
+        for name, steps in phases(agent_cfg).items():
+            if steps > per_rank:
+                out.append(f"{name} lasts until replay holds {steps:,} transitions{ranks}, longer than this run's "
+                           f"{per_rank:,}: the policy never gets past it; raise --env-steps or shorten the phase")
+    return out
 
 
 def resolve_device(name: str) -> torch.device:
@@ -151,6 +198,8 @@ class Trainer:
         self._sums: dict[str, torch.Tensor] = {}
         self._counts: dict[str, int] = {}
         self.tracking_eval = None  # built at the first evaluation
+        for message in schedule_warnings(cfg, agent_cls, dist.world_size) if dist.is_main else ():
+            warnings.warn(message, ScheduleWarning, stacklevel=2)
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
@@ -239,12 +288,22 @@ class Trainer:
                          wandb_project=t.wandb_project if t.wandb else None,
                          resume_step=self.progress.env_steps if self.obs is not None else None,
                          config=self.cfg.model_dump(mode="json"))
-        if self.obs is None:
-            self.obs = {k: v.to(dev) for k, v in env.reset().items()}
         written: list[dict[str, float]] = []
-        clock, last_steps, last_updates = time.perf_counter(), self.progress.env_steps, self.progress.updates
-        deadline = None if t.max_seconds is None else clock + t.max_seconds
+        # the wall-clock budget counts the step-0 evaluation; the throughput of the first row does not
+        deadline = None if t.max_seconds is None else time.perf_counter() + t.max_seconds
         try:
+            if self.obs is None:  # a fresh run (a resumed one has its observations, and its step-0 row, already)
+                if t.eval_every and env.motions is not None:
+                    # the untrained policy (and the default pose) before the first step: a baseline on the
+                    # learning curves, and priorities for the sampler from the first reset on, as the reference does
+                    row = {STEP: 0.0, "updates": 0.0} | self._evaluate(default_pose=True)
+                    if log is not None:
+                        log.write(row)
+                    written.append(row)
+                    if on_row:
+                        on_row(row)
+                self.obs = {k: v.to(dev) for k, v in env.reset().items()}
+            clock, last_steps, last_updates = time.perf_counter(), self.progress.env_steps, self.progress.updates
             while self.progress.env_steps < t.env_steps:
                 before = self.progress.env_steps
                 self._collect()
@@ -277,15 +336,19 @@ class Trainer:
             self._report()
         return written
 
-    def _evaluate(self) -> dict[str, float]:
+    def _evaluate(self, *, default_pose: bool = False) -> dict[str, float]:
         from ufo_core.train.tracking_eval import TrainingEval
 
         if not self.dist.is_main:  # rank 0 evaluates; every rank samples clips by its priorities
             self.env.sampler.priorities = priorities_from_rank0(self.dist, self.env.sampler.priorities)
             return {}
-        if self.tracking_eval is None:
-            self.tracking_eval = TrainingEval(self.env, self.cfg.train, self.device)
-        row = self.tracking_eval(self.agent)
+        # the evaluation leaves training's random streams as they were, whenever its environment is built (a
+        # resumed run builds it at its first evaluation, an uninterrupted one at step 0)
+        devices = [self.device] if self.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):
+            if self.tracking_eval is None:
+                self.tracking_eval = TrainingEval(self.env, self.cfg.train, self.device)
+            row = self.tracking_eval(self.agent, default_pose=default_pose)
         priorities_from_rank0(self.dist, self.env.sampler.priorities)
         return row
 
@@ -300,7 +363,15 @@ class Trainer:
                  "checkpoint": f"checkpoints/{(self.run_dir / 'checkpoints' / 'latest').read_text().strip()}"
                  if (self.run_dir / "checkpoints" / "latest").exists() else "none"}
         rows = read_metrics(self.run_dir / "metrics.csv") if (self.run_dir / "metrics.csv").exists() else []
-        write_run_report(self.run_dir, title=f"{cfg.algo} on {cfg.robot}", facts=facts, rows=rows)
+        notes = [w for w in schedule_warnings(cfg, type(self.agent), self.dist.world_size)
+                 if not w.startswith(NO_UPDATE)]
+        if self.progress.updates == 0:
+            why = ("train.num_updates is 0" if cfg.train.num_updates == 0 else
+                   f"{self.progress.env_steps:,} env steps ended within the random-action seed phase "
+                   f"(train.seed_steps {cfg.train.seed_steps:,})")
+            notes.insert(0, f"{NO_UPDATE}: {why}, so the checkpoint is the untrained policy")
+        write_run_report(self.run_dir, title=f"{cfg.algo} on {cfg.robot}", facts=facts, rows=rows,
+                         preset=cfg.preset, notes=notes)
 
     def _collect(self) -> None:
         env, dev, t = self.env, self.device, self.cfg.train

@@ -76,6 +76,13 @@ class TeCHAgent(LatentActorCritic):
     def presets(cls) -> dict[str, dict[str, Any]]:
         return PRESETS
 
+    @classmethod
+    def warmup_phases(cls, cfg: TeCHConfig) -> dict[str, int]:
+        """The optional Agent member `ufo train` reads to warn of a run shorter than a warm-up: only φ and λ
+        learn until replay holds `te_pretrain_env_steps` transitions."""
+        return {"TeCH's TE-only pretraining (agent.te_pretrain_env_steps; only φ and λ learn)":
+                cfg.te_pretrain_env_steps}
+
     def __init__(self, cfg: TeCHConfig, ctx: AgentContext):
         self.disc = cfg.disc_reward_coef > 0
         needs_expert = self.disc or cfg.expert_asm_ratio > 0 or cfg.rollout_expert_trajectories
