@@ -152,3 +152,12 @@ def test_deploy_plays_a_clip_with_the_velocities_training_imported(robot):
     np.testing.assert_allclose(frames.root_lin_vel, v.root_lin, atol=1e-6)
     np.testing.assert_allclose(frames.root_ang_vel, v.root_ang, atol=1e-6)
     np.testing.assert_allclose(frames.joint_vel, v.joint, atol=1e-6)
+
+
+@pytest.mark.parametrize("frames", [2, 5, 40, 301])
+def test_smoothing_equals_scipy_gaussian_filter1d_nearest(frames):
+    """The deploy runtime cannot import scipy; its numpy smoothing must be the reference's filter exactly."""
+    from scipy.ndimage import gaussian_filter1d
+
+    x = np.random.default_rng(frames).normal(size=(frames, 3, 2))
+    np.testing.assert_allclose(smooth(x), gaussian_filter1d(x, 2.0, axis=0, mode="nearest"), rtol=0, atol=1e-12)
