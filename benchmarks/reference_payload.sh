@@ -17,8 +17,10 @@
 # On the GPU machine, one call per part, in order; each copies its part to /tmp/ufo-ref-gpu, the last (the part
 # holding setup.sh, printed at the end) installs everything:
 #   carry [".gpu-ref/a"]: mkdir -p /tmp/ufo-ref-gpu && cp -r .gpu-ref/a /tmp/ufo-ref-gpu/
-#   carry [".gpu-ref/c"]: mkdir -p /tmp/ufo-ref-gpu && cp -r .gpu-ref/c /tmp/ufo-ref-gpu/ && bash /tmp/ufo-ref-gpu/c/setup.sh
-# setup.sh installs into /tmp/refsite and /tmp/ufo-ref-gpu/{src,data}; benchmarks/side_by_side.sh then runs it.
+#   carry [".gpu-ref/b"]: cp -r .gpu-ref/b /tmp/ufo-ref-gpu/
+#   carry [".gpu-ref/c"]: bash .gpu-ref/c/setup.sh     (copies c itself, checks every part's sha256, installs)
+# setup.sh installs into /tmp/refsite and /tmp/ufo-ref-gpu/{src,data} (plus ours' model and POT, see above);
+# benchmarks/side_by_side.sh then runs the reference (PART=ref) in the same or a later call on that warm machine.
 #
 # CPU_SITE=DIR bash benchmarks/reference_payload.sh REF_CHECKOUT  instead installs the same pinned packages for
 # this machine's Python (warp-clang.so kept: warp runs on the CPU here) into DIR, with --no-deps, plus those the

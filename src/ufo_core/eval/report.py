@@ -135,13 +135,7 @@ def _curves(path: Path, series: dict[str, list[float]], *, ylabel: str, title: s
         ax.axhline(threshold, color="grey", ls="--", lw=0.8, label="reach threshold")
     ax.set_xlabel("control step")
     ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, ax, path, title)
 
 
 def _histogram(path: Path, series: dict[str, list[float]], *, limit: float, title: str) -> Path:
@@ -154,6 +148,11 @@ def _histogram(path: Path, series: dict[str, list[float]], *, limit: float, titl
         ax.hist(values, bins=bins, histtype="step", lw=1.5, label=name)
     ax.set_xlabel("time to fall (s); episodes that never fell count their length")
     ax.set_ylabel("episodes")
+    return _finish(plt, fig, ax, path, title)
+
+
+def _finish(plt, fig, ax, path: Path, title: str) -> Path:
+    """Title, legend and grid of a one-axis figure; saved and closed."""
     ax.set_title(title)
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
