@@ -37,7 +37,9 @@ def _resume(run_dir: Path, env_steps: int, **train) -> Trainer:
 def test_half_then_half_equals_one_go(tmp_path: Path) -> None:
     cfg, agent = small_config(TOTAL)
     straight = Trainer(cfg, tmp_path / "straight", agent)
-    straight.run()
+    rows = straight.run()
+    shares = [r["rollout/joints_beyond_soft_limits"] for r in rows if "rollout/joints_beyond_soft_limits" in r]
+    assert shares and all(0.0 <= v <= 1.0 for v in shares)
     half_cfg, _ = small_config(TOTAL // 2)
     Trainer(half_cfg, tmp_path / "pieces", agent).run()
     resumed = _resume(tmp_path / "pieces", TOTAL)

@@ -394,7 +394,13 @@ class Trainer:
         self.replay.add(step, done, final=final)
         for k, v in res.aux.items():
             self._accumulate(f"rollout/{k}", v.mean().to(dev))
-        self._accumulate("rollout/root_height", env.backend.state().qpos[:, 2].mean().to(dev))
+        state = env.backend.state()
+        self._accumulate("rollout/root_height", state.qpos[:, 2].mean().to(dev))
+        # the share of joints outside their soft limits (the aux terms' centre ± 0.95 of the half range): how
+        # much of the policy's motion sits at the limits, comparable with the reference's side-by-side logs
+        dof_pos, limits = state.qpos[:, env.qpos_addr], env.aux_indices
+        beyond = (dof_pos < limits.soft_lower) | (dof_pos > limits.soft_upper)
+        self._accumulate("rollout/joints_beyond_soft_limits", beyond.float().mean().to(dev))
         self.obs = {k: v.to(dev) for k, v in res.obs.items()}
         self.progress.env_steps += env.num_envs * self.dist.world_size
 
