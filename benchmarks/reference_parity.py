@@ -204,28 +204,28 @@ def map_buffers(aux: bool) -> list[Entry]:
     return out
 
 
+def actor_critics_map(s: Sizes) -> list[Entry]:
+    """The networks both agents have: actor, discriminator, and the CPR and aux critics with their targets."""
+    m = map_actor("_actor", "actor", s.depth, s.actor_embed)
+    m += map_mlp("_discriminator.trunk", "discriminator.net", s.disc_layers)
+    for r, o in (("_critic", "critic.online"), ("_target_critic", "critic.target"),
+                 ("_aux_critic", "aux_critic.online"), ("_target_aux_critic", "aux_critic.target")):
+        m += map_ensemble(r, o, s.depth)
+    return m
+
+
 def fb_param_map(s: Sizes) -> list[Entry]:
     m = map_ensemble("_forward_map", "forward_map", s.depth)
     m += map_ensemble("_target_forward_map", "target_forward_map", s.depth)
     m += map_mlp("_backward_map.net", "backward_map.net", s.enc_layers)
     m += map_mlp("_target_backward_map.net", "target_backward_map.net", s.enc_layers)
-    m += map_actor("_actor", "actor", s.depth, s.actor_embed)
-    m += map_mlp("_discriminator.trunk", "discriminator.net", s.disc_layers)
-    for r, o in (("_critic", "critic.online"), ("_target_critic", "critic.target"),
-                 ("_aux_critic", "aux_critic.online"), ("_target_aux_critic", "aux_critic.target")):
-        m += map_ensemble(r, o, s.depth)
-    return m
+    return m + actor_critics_map(s)
 
 
 def tech_param_map(s: Sizes) -> list[Entry]:
     m = map_mlp("_goal_encoder.net", "goal_encoder.net", s.enc_layers)
     m += [("agent.dual_lam_log_param", "log_lambda", ID)]
-    m += map_actor("_actor", "actor", s.depth, s.actor_embed)
-    m += map_mlp("_discriminator.trunk", "discriminator.net", s.disc_layers)
-    for r, o in (("_critic", "critic.online"), ("_target_critic", "critic.target"),
-                 ("_aux_critic", "aux_critic.online"), ("_target_aux_critic", "aux_critic.target")):
-        m += map_ensemble(r, o, s.depth)
-    return m
+    return m + actor_critics_map(s)
 
 
 def network_of(our_name: str) -> str:
