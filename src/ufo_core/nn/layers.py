@@ -12,6 +12,7 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.profiler import record_function
 
 from ufo_core.nn.precision import MixedPrecisionNetwork, widen
 
@@ -230,9 +231,10 @@ def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
     online_params = list(online.parameters())
     if len(target_params) != len(online_params):
         raise ValueError("soft_update: target and online networks have different parameter lists")
-    torch._foreach_lerp_(target_params, online_params, tau)
-    for tb, ob in zip(target.buffers(), online.buffers(), strict=True):
-        tb.copy_(ob)
+    with record_function("ufo/polyak"):  # a profiler range (benchmarks/learner_profile.py), free without one
+        torch._foreach_lerp_(target_params, online_params, tau)
+        for tb, ob in zip(target.buffers(), online.buffers(), strict=True):
+            tb.copy_(ob)
 
 
 def project_z(z: Tensor) -> Tensor:

@@ -10,6 +10,10 @@ Backward computes the gradients of the stepped groups' parameters only: an actor
 to reach the actor, but the critics' weight gradients (a third of their backward FLOPs) are never needed.
 On CUDA the optimizers are fused and capturable (their step counters live on the device), so that a whole
 update can be recorded in a CUDA graph (`ufo_core.train.cuda_graph`).
+
+Each step's backward and Adam run inside profiler ranges ("ufo/backward:<groups>", "ufo/adam:<group>"): they
+cost nothing without a profiler, and with one they let `benchmarks/learner_profile.py` attribute every kernel of
+an update to the loss it belongs to (the kernels launched between two steps are the next loss's forward).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from typing import Protocol
 
 import torch
 from torch import Tensor, nn
+from torch.profiler import record_function
 
 
 class GradientReducer(Protocol):
@@ -51,13 +56,15 @@ class Optimizers:
         params = [p for opt in opts for group in opt.param_groups for p in group["params"]]
         for opt in opts:
             opt.zero_grad(set_to_none=True)
-        with nullcontext() if _reducer is None else _reducer(params):
+        with record_function(f"ufo/backward:{'+'.join(names)}"), \
+                nullcontext() if _reducer is None else _reducer(params):
             loss.backward(inputs=params)
-        for opt in opts:
-            if self.clip_grad_norm > 0:
-                params = [p for group in opt.param_groups for p in group["params"]]
-                torch.nn.utils.clip_grad_norm_(params, self.clip_grad_norm)
-            opt.step()
+        for name, opt in zip(names, opts, strict=True):
+            with record_function(f"ufo/adam:{name}"):
+                if self.clip_grad_norm > 0:
+                    params = [p for group in opt.param_groups for p in group["params"]]
+                    torch.nn.utils.clip_grad_norm_(params, self.clip_grad_norm)
+                opt.step()
 
     def state_dict(self) -> dict:
         return {k: o.state_dict() for k, o in self.optimizers.items()}

@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
+from torch.profiler import record_function
 
 from ufo_core.nn import (
     AuxiliaryCritic,
@@ -125,14 +126,17 @@ class FBAgent(LatentActorCritic):
             self.optimizers.step(["discriminator"], loss)
             metrics |= m
 
+        # B of the next states, once: detached, they are this update's goal latents; with their graph, the FB
+        # loss's B (no step touches B in between, so the two would be the same forward)
+        b = n.backward_map(concat(next_obs, cfg.backward.keys))
         with torch.no_grad():
-            goal = n.backward_map(concat(next_obs, cfg.backward.keys))
+            goal = b.detach()
             mixed = mix_latents(goal, expert_z if expert_z is not None else goal, goal_ratio=cfg.train_goal_ratio,
                                 expert_ratio=cfg.expert_asm_ratio, generator=g)
             self._fresh_latents = mixed
             z = relabel(rollout_z, mixed, cfg.relabel_ratio, generator=g)
 
-        metrics |= self._update_fb(obs, action, next_obs, z, discount)
+        metrics |= self._update_fb(obs, action, next_obs, b, z, discount)
         if self.cpr or self.aux:
             with torch.no_grad():
                 next_action = self._policy_action(next_obs, z)
@@ -153,16 +157,16 @@ class FBAgent(LatentActorCritic):
         self._update_aux_target()
         return metrics
 
-    def _update_fb(self, obs, action, next_obs, z, discount) -> dict[str, Tensor]:
+    def _update_fb(self, obs, action, next_obs, b, z, discount) -> dict[str, Tensor]:
+        """`b`: B(next_obs) with its graph."""
         cfg, n = self.cfg, self.nets
         fkeys, bkeys = cfg.forward.keys, cfg.backward.keys
-        with torch.no_grad():
+        with torch.no_grad(), record_function("ufo/fb_targets"):
             next_action = self._policy_action(next_obs, z)
             target_f = n.target_forward_map(concat(next_obs, fkeys), z, next_action)  # (k, N, d)
             target_b = n.target_backward_map(concat(next_obs, bkeys))  # (N, d)
             target_m = pessimistic(target_f @ target_b.T, cfg.fb_pessimism)  # (N, N)
         f = n.forward_map(concat(obs, fkeys), z, action)
-        b = n.backward_map(concat(next_obs, bkeys))
         fb_loss, off, diag = fb_measure_loss(f @ b.T, target_m, discount)
         ortho = orthonormality_loss(b)
         self.optimizers.step(["forward", "backward"], fb_loss + cfg.ortho_coef * ortho)
