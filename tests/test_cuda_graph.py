@@ -1,4 +1,4 @@
-"""The recorded learn step (`ufo_core.train.cuda_graph`) against the eager one. CUDA graphs need a GPU, so these
+"""The recorded learn step (`ufo_core.agents.cuda_graph`) against the eager one. CUDA graphs need a GPU, so these
 tests run only where one is present (the CPU CI skips them; benchmarks/train_throughput.py runs the same check
 on the paper networks). On a CPU, the input checks and the refusal to record are still tested."""
 
@@ -11,11 +11,11 @@ import torch
 from ufo_fb.agent import FBAgent
 from ufo_fb.config import FBConfig
 
+from ufo_core.agents.cuda_graph import GraphedStep
 from ufo_core.env.config import DomainRandomization, EnvConfig, ObservationNoise
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.motion.library import MotionLibrary
 from ufo_core.protocols import AgentContext
-from ufo_core.train.cuda_graph import GraphedStep
 from ufo_core.train.expert import ExpertMotions
 from ufo_core.train.replay import ReplayBuffer
 

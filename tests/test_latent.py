@@ -9,7 +9,7 @@ from collections import deque
 import pytest
 import torch
 
-from ufo_core.train.latent import ZBuffer, mix_latents, relabel, sample_sphere
+from ufo_core.agents.latent import ZBuffer, mix_latents, relabel, sample_sphere
 
 CPU = torch.device("cpu")
 

@@ -74,7 +74,7 @@ class AgentContext:
     device: torch.device
     seed: int
     expert: ExpertMotions | None  # expert windows, when a motion library is loaded
-    #: record each update as a CUDA graph (`ufo_core.train.cuda_graph`); an agent may ignore it
+    #: record each update as a CUDA graph (`ufo_core.agents.cuda_graph`); an agent may ignore it
     cuda_graphs: bool = False
     #: the networks' hidden-layer precision (`ufo_core.nn.precision`); None: float32; an agent may ignore it
     compute_dtype: torch.dtype | None = None
@@ -104,7 +104,7 @@ class Agent(Protocol):
     that `ufo export` writes to ONNX: "policy" (the actor's observation keys, then "z" → "action", the
     deterministic `act` with the normalizer inside) and, if the agent has one, "encoder" (a state's observation
     keys → "z", as `infer_z("goal")`); without it `ufo export` says the agent cannot be exported.
-    `ufo_core.train.latent_agent.LatentActorCritic` implements the shared parts of an actor-critic agent;
+    `ufo_core.agents.latent_agent.LatentActorCritic` implements the shared parts of an actor-critic agent;
     `examples/ufo-agent-template` is a complete agent written against this protocol only."""
 
     name: ClassVar[str]

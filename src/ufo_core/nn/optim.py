@@ -9,7 +9,7 @@ clipping, the gradients are the mean over ranks. Without one (a single process) 
 Backward computes the gradients of the stepped groups' parameters only: an actor loss flows through the critics
 to reach the actor, but the critics' weight gradients (a third of their backward FLOPs) are never needed.
 On CUDA the optimizers are fused and capturable (their step counters live on the device), so that a whole
-update can be recorded in a CUDA graph (`ufo_core.train.cuda_graph`).
+update can be recorded in a CUDA graph (`ufo_core.agents.cuda_graph`).
 """
 
 from __future__ import annotations

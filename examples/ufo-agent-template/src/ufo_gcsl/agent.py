@@ -12,7 +12,7 @@ demonstration of "how to get from s_t towards s_{t+k}". So, with no reward and n
   uniformly on the sphere.
 
 The trainer knows only the Agent protocol (`ufo_core.protocols.Agent`); everything else here is ufo's public
-building blocks: `ufo_core.nn` (networks, normalizer, optimizers) and `ufo_core.train.latent` (latent schedule).
+building blocks: `ufo_core.nn` (networks, normalizer, optimizers) and `ufo_core.agents.latent` (latent schedule).
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ufo_core.agents.latent import RolloutLatents, ZBuffer
 from ufo_core.errors import UnsupportedTaskError
 from ufo_core.nn import ObsNormalizer, Optimizers, build_actor, build_encoder, check_keys, concat, sample_action
 from ufo_core.protocols import AgentContext
-from ufo_core.train.latent import RolloutLatents, ZBuffer
 from ufo_core.train.replay import ReplayBuffer
 from ufo_gcsl.config import PRESETS, GCSLConfig
 

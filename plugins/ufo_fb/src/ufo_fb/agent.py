@@ -15,6 +15,8 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from ufo_core.agents.latent import mix_latents, relabel, window_latents
+from ufo_core.agents.latent_agent import LatentActorCritic
 from ufo_core.nn import (
     AuxiliaryCritic,
     Critic,
@@ -33,8 +35,6 @@ from ufo_core.nn import (
     soft_update,
 )
 from ufo_core.protocols import AgentContext
-from ufo_core.train.latent import mix_latents, relabel, window_latents
-from ufo_core.train.latent_agent import LatentActorCritic
 from ufo_core.train.replay import ReplayBuffer
 from ufo_fb.config import PRESETS, FBConfig
 from ufo_fb.losses import fb_measure_loss, orthonormality_loss

@@ -19,6 +19,8 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from ufo_core.agents.latent import mix_latents, relabel, window_latents
+from ufo_core.agents.latent_agent import LatentActorCritic
 from ufo_core.errors import UnsupportedTaskError
 from ufo_core.nn import (
     AuxiliaryCritic,
@@ -34,8 +36,6 @@ from ufo_core.nn import (
     project_z,
 )
 from ufo_core.protocols import AgentContext
-from ufo_core.train.latent import mix_latents, relabel, window_latents
-from ufo_core.train.latent_agent import LatentActorCritic
 from ufo_core.train.replay import ReplayBuffer
 from ufo_tech.config import PRESETS, TeCHConfig
 from ufo_tech.losses import discounted_window, dual_loss, progress_reward, te_objective, tracking_weights

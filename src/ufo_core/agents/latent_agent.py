@@ -12,7 +12,7 @@ export).
 An update is split in two. `_draw` picks the batch (replay rows, expert frames) as raw tensors on the device;
 `_learn` is everything else, a pure function of those tensors and the agent's device state, with no host
 synchronisation. That split is what lets `_learn` be recorded once as a CUDA graph and replayed
-(`ufo_core.train.cuda_graph`); on a CPU, or with `train.cuda_graphs=false`, it simply runs.
+(`ufo_core.agents.cuda_graph`); on a CPU, or with `train.cuda_graphs=false`, it simply runs.
 """
 
 from __future__ import annotations
@@ -23,13 +23,13 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from ufo_core.agents.cuda_graph import GraphedStep
+from ufo_core.agents.latent import RolloutLatents, ZBuffer
 from ufo_core.export.modules import EncoderExport, ExportModule, PolicyExport
 from ufo_core.nn import Critic, LatentEncoder, Optimizers, check_aux_scaling, concat, sample_action
 from ufo_core.nn.config import LatentAgentConfig
 from ufo_core.nn.precision import compile_networks, compiled_calls, set_compute_dtype
 from ufo_core.protocols import AgentContext
-from ufo_core.train.cuda_graph import GraphedStep
-from ufo_core.train.latent import RolloutLatents, ZBuffer
 from ufo_core.train.replay import ReplayBuffer
 
 Obs = Mapping[str, Tensor]
