@@ -212,12 +212,9 @@ def dense_layer_gemms(agent, replay) -> list[dict]:
         seen[(module.n, batch, module.in_dim, module.out_dim, x.dim() == 2)] += 1
 
     handles = [m.register_forward_hook(hook) for m in agent.nets.modules() if isinstance(m, DenseParallel)]
-    enabled, agent._learner.enabled = agent._learner.enabled, False
-    try:
-        x, key = agent._draw(replay)
-        agent._learner(x, key)
+    try:  # `_learn` itself, outside `compiled_calls()`: the eager networks, whose module hooks run
+        agent._learn(agent._draw(replay)[0])
     finally:
-        agent._learner.enabled = enabled
         for h in handles:
             h.remove()
     torch.cuda.synchronize()
