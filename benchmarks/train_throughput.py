@@ -40,7 +40,7 @@ import yaml
 
 from ufo_core.registry import get_registry
 from ufo_core.train.config import resolve_run_config
-from ufo_core.train.distributed import Distributed
+from ufo_core.train.distributed.launch import join
 from ufo_core.train.trainer import Trainer
 from ufo_core.versions import simulator_line
 
@@ -69,7 +69,7 @@ def main() -> None:
     unknown = sorted(set(modes) - set(MODES))
     if unknown:
         raise SystemExit(f"unknown modes {unknown}; choose from {sorted(MODES)}")
-    args.dist = Distributed.from_env() if "RANK" in os.environ else None
+    args.dist = join() if "RANK" in os.environ else None
     if args.dist is not None and any(MODES[m][0] for m in modes):
         raise SystemExit("CUDA graphs are single-process: under torchrun, run --modes eager-fp32 (or without them)")
 

@@ -25,7 +25,10 @@ from torch import nn
 from ufo_core.nn import Optimizers, optim
 from ufo_core.nn.normalizers import ObsNormalizer
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint
-from ufo_core.train.distributed import REPORT_GRACE_S, Distributed, GradientAverager, Replicas, fingerprint
+from ufo_core.train.distributed.gradients import GradientAverager
+from ufo_core.train.distributed.group import REPORT_GRACE_S
+from ufo_core.train.distributed.launch import join
+from ufo_core.train.distributed.replicas import Replicas, fingerprint
 from ufo_core.train.run_log import read_metrics
 
 BATCH = 16
@@ -77,7 +80,7 @@ def _batch(rank: int) -> tuple[torch.Tensor, torch.Tensor]:
 def _gradient_worker(out: Path) -> None:
     """One rank (under torchrun): a differently initialised agent, rank 0's broadcast, one update."""
     torch.set_num_threads(1)
-    ctx = Distributed.from_env("cpu", timeout_s=60)
+    ctx = join("cpu", timeout_s=60)
     agent = _PairAgent(seed=ctx.rank_seed(0))
     replicas = Replicas(agent, ctx)
     replicas.broadcast()
@@ -165,7 +168,7 @@ def _overlap_worker(out: Path) -> None:
     """One rank: three updates of the same agent on the rank's own batches, with the synchronous reduction,
     then with the overlapped one; rank 0 also runs a backward of its own (outside any step) before each."""
     torch.set_num_threads(1)
-    ctx = Distributed.from_env("cpu", timeout_s=30)
+    ctx = join("cpu", timeout_s=30)
     g = torch.Generator().manual_seed(ctx.rank)
     batches = [(torch.randn(BATCH, 4, generator=g), torch.randn(BATCH, 1, generator=g)) for _ in range(3)]
     saved = {}
@@ -222,7 +225,7 @@ def _hang_worker(out: Path) -> None:
     """One rank training until stopped from outside (bounded at 2 minutes), with every collective a gradient
     all_reduce; it says that it is under way after 3 updates."""
     torch.set_num_threads(1)
-    ctx = Distributed.from_env("cpu", timeout_s=HANG_TIMEOUT_S)
+    ctx = join("cpu", timeout_s=HANG_TIMEOUT_S)
     agent = _PairAgent(seed=0)
     end = time.monotonic() + 120
     updates = 0

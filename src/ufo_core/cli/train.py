@@ -43,7 +43,7 @@ def train(
 
     from ufo_core.registry import get_registry
     from ufo_core.train.config import RESUMABLE_TRAIN_KEYS, load_config_file, resolve_run_config
-    from ufo_core.train.distributed import Distributed, launch_local
+    from ufo_core.train.distributed.launch import join, launch_local
     from ufo_core.train.run_log import STEP
     from ufo_core.train.trainer import ScheduleWarning, Trainer, check_new_run_folder, schedule_warnings
 
@@ -85,7 +85,7 @@ def train(
                                  agent_config=agent_cls.Config, data=str(data.resolve()) if data else None,
                                  config_file=config, sets=set_, flags=flags)
         run_dir = out
-    dist = Distributed.from_env(cfg.train.device, timeout_s=cfg.train.dist_timeout_s)
+    dist = join(cfg.train.device, timeout_s=cfg.train.dist_timeout_s)
     run_dir = Path(dist.broadcast_object(str(run_dir)))  # rank 0's, also when each rank named its own
     agent_cls = get_registry().agent(cfg.algo)
     say = console.print if dist.is_main else (lambda *a, **kw: None)

@@ -31,15 +31,11 @@ from ufo_core.errors import ConfigError, UfoError
 from ufo_core.protocols import Agent, AgentContext
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint, save_checkpoint
 from ufo_core.train.config import RunConfig
-from ufo_core.train.distributed import (
-    Distributed,
-    DistributedError,
-    Replicas,
-    priorities_from_rank0,
-    prune_rank_parts,
-    rank_folder,
-    save_rank_part,
-)
+from ufo_core.train.distributed import DistributedError
+from ufo_core.train.distributed.group import Distributed
+from ufo_core.train.distributed.priorities import priorities_from_rank0
+from ufo_core.train.distributed.rank_parts import prune_rank_parts, rank_folder, save_rank_part
+from ufo_core.train.distributed.replicas import Replicas
 from ufo_core.train.expert import ExpertMotions
 from ufo_core.train.replay import ReplayBuffer
 from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves, read_metrics, write_run_report
