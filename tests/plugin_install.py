@@ -1,8 +1,14 @@
 """Install an example plugin as a user would (a wheel, into a folder of its own) and run `ufo` with or without
-that folder on PYTHONPATH: what the template tests share."""
+that folder on PYTHONPATH: what the template tests share.
+
+The templates' READMEs have a user `pip install -e` them into the environment, so the tests hold either way:
+`installed_here` says whether this environment has the template itself (then `ufo` lists it without the folder
+too). With the folder on PYTHONPATH the wheel's copy wins: `importlib.metadata` keeps the first distribution
+of a name on sys.path, and the folder comes before site-packages."""
 
 from __future__ import annotations
 
+import importlib.metadata as md
 import os
 import shutil
 import subprocess
@@ -22,6 +28,15 @@ def install_wheel(source: Path, root: Path) -> Path:
     subprocess.run([*pip[:3], "install", *pip[3:], "--no-deps", "--no-build-isolation", "--no-index",
                     "--target", str(root / "site"), str(wheel)], check=True, timeout=300)
     return root / "site"
+
+
+def installed_here(dist: str) -> bool:
+    """Whether distribution `dist` is installed in this environment (the one `run_ufo` runs)."""
+    try:
+        md.distribution(dist)
+    except md.PackageNotFoundError:
+        return False
+    return True
 
 
 def ufo_command(*args: str, cwd: Path, site: Path | None) -> dict:

@@ -18,10 +18,11 @@ import pytest
 import torch
 import yaml
 
-from tests.plugin_install import install_wheel, run_ufo, ufo_command
+from tests.plugin_install import install_wheel, installed_here, run_ufo, ufo_command
 from ufo_core.errors import UfoError
 from ufo_core.protocols import Agent
 from ufo_core.registry import get_registry
+from ufo_core.registry.conformance import contract_violations
 from ufo_core.train.config import RunConfig
 from ufo_core.train.run_log import read_metrics
 from ufo_core.train.trainer import Trainer
@@ -45,14 +46,13 @@ def site(tmp_path_factory) -> Path:
     return install_wheel(TEMPLATE, tmp_path_factory.mktemp("template"))
 
 
-def test_plugins_lists_the_agent_where_the_wheel_is_installed_only(site, tmp_path):
+def test_plugins_lists_the_agent_where_it_is_installed_only(site, tmp_path):
     bare = run_ufo("plugins", cwd=tmp_path)
     assert bare.returncode == 0, bare.stderr
-    assert DIST not in bare.stdout, f"{DIST} is installed in this environment itself: uninstall it, the test " \
-                                    "must see only the wheel it builds"
+    assert (DIST in bare.stdout) == installed_here(DIST)  # listed without the wheel's folder only if installed here
     result = run_ufo("plugins", cwd=tmp_path, site=site)
     assert result.returncode == 0, result.stderr
-    line = next(ln for ln in result.stdout.splitlines() if DIST in ln)
+    (line,) = [ln for ln in result.stdout.splitlines() if DIST in ln]  # once, even when also installed here
     assert f"{DIST} {VERSION}" in line and "ufo_gcsl.plugin" in line and "BROKEN" not in line
     assert f"agents: {ALGO}" in result.stdout
 
@@ -106,7 +106,7 @@ def test_train_writes_the_run_folder_and_resume_continues_it_exactly(trained):
 
 
 def test_the_trained_agent_answers_the_protocol(site, trained, monkeypatch):
-    get_registry()  # discovered before the wheel's folder is importable, so no other test sees the plugin
+    get_registry()  # discovered before the wheel's folder is importable, so no other test sees the wheel's plugin
     monkeypatch.syspath_prepend(str(site))
     try:
         from ufo_gcsl.agent import GCSLAgent
@@ -118,18 +118,17 @@ def test_the_trained_agent_answers_the_protocol(site, trained, monkeypatch):
         agent, ctx = trainer.agent, trainer.ctx
         assert isinstance(agent, Agent)
         motion = {k: v[0] for k, v in trainer.expert.windows(1, 12).items()}  # 12 frames of one clip
-        untrained = agent.infer_z("goal", motion)
+        untrained = agent.infer_goal(motion)
         assert trainer.restore(run)  # with the replay buffer
-        goal = agent.infer_z("goal", motion)
+        goal = agent.infer_goal(motion)
         d = agent.cfg.z_dim
         assert goal.shape == (12, d) and not torch.allclose(goal, untrained)
         torch.testing.assert_close(goal.norm(dim=-1), torch.full((12,), math.sqrt(d)))
-        torch.testing.assert_close(agent.infer_z("tracking", motion), torch.cat([goal[1:], goal[-1:]]))
+        torch.testing.assert_close(agent.infer_tracking(motion), torch.cat([goal[1:], goal[-1:]]))
         with pytest.raises(UnsupportedTaskError, match="no reward prompting") as err:
-            agent.infer_z("reward", (motion, torch.zeros(12)))
+            agent.infer_reward(motion, torch.zeros(12))
         assert isinstance(err.value, NotImplementedError) and isinstance(err.value, UfoError)
-        with pytest.raises(ValueError, match="unknown task"):
-            agent.infer_z("dance", motion)
+        assert contract_violations("agents", GCSLAgent) == []
 
         z = agent.rollout_latents(trainer.obs, trainer.env.episode_step)
         action = agent.act(trainer.obs, z)
@@ -138,7 +137,13 @@ def test_the_trained_agent_answers_the_protocol(site, trained, monkeypatch):
         copy = GCSLAgent(agent.cfg, ctx)
         copy.load_state_dict(agent.state_dict())
         torch.testing.assert_close(copy.act(trainer.obs, z), action)
-        torch.testing.assert_close(copy.infer_z("goal", motion), goal)
+        torch.testing.assert_close(copy.infer_goal(motion), goal)
+        # what `ufo export` writes: the deterministic act and infer_goal, as CPU copies
+        modules = agent.export_modules()
+        policy, encoder = modules["policy"], modules["encoder"]
+        cpu = {k: v.cpu() for k, v in trainer.obs.items()}
+        torch.testing.assert_close(policy(*[cpu[k] for k in policy.inputs if k != "z"], z.cpu()), action.cpu())
+        torch.testing.assert_close(encoder(*[motion[k].cpu() for k in encoder.inputs]), goal.cpu())
 
         metrics = agent.update(trainer.replay)
         assert set(metrics) == {"bc_loss", "goal_offset"}

@@ -142,7 +142,7 @@ def test_files_and_defaults(exported):
 
 
 def test_onnx_matches_the_agent_on_random_inputs(exported):
-    """Policy vs `act` and encoder vs `infer_z("goal")`, batch 7 and 1, inputs spread over the statistics the
+    """Policy vs `act` and encoder vs `infer_goal`, batch 7 and 1, inputs spread over the statistics the
     normalizer learned (and raw standard-normal ones)."""
     export, agent = load_export(exported.out, exported.env.spec), exported.agent
     modules = agent.export_modules()
@@ -159,7 +159,7 @@ def test_onnx_matches_the_agent_on_random_inputs(exported):
             np.testing.assert_allclose(export.act(numpy(inputs), z.numpy()), agent.act(inputs, z).numpy(), atol=ATOL)
             states = dict(zip([p.name for p in export.contract.encoder.inputs],
                               random_inputs(modules["encoder"], batch, generator), strict=True))
-            np.testing.assert_allclose(export.encode(numpy(states)), agent.infer_z("goal", states).numpy(),
+            np.testing.assert_allclose(export.encode(numpy(states)), agent.infer_goal(states).numpy(),
                                        atol=ATOL)
     single = export.act({k: v[0].numpy() for k, v in inputs.items()}, z[0].numpy())
     assert single.shape == (29,)
@@ -183,7 +183,7 @@ def test_an_agent_training_in_bfloat16_exports_float32_networks(exported):
 
 
 def test_exported_policy_drives_the_environment_like_the_agent(exported):
-    """On real observations over 10 steps: the same actions as `act`, the same goal latents as `infer_z`,
+    """On real observations over 10 steps: the same actions as `act`, the same goal latents as `infer_goal`,
     and `contract.joint_targets` equal to the PD targets the environment sends to the simulator."""
     env, agent = exported.env, exported.agent
     export = load_export(exported.out, env.spec, control_hz=env.cfg.control_hz, obs_dims=env.observation_dims)
@@ -191,7 +191,7 @@ def test_exported_policy_drives_the_environment_like_the_agent(exported):
     step = env.backend.step
     env.backend.step = lambda ctrl, substeps: (sent.append(ctrl.clone()), step(ctrl, substeps))[1]
     obs = env.reset()
-    z = agent.infer_z("goal", obs)
+    z = agent.infer_goal(obs)
     np.testing.assert_allclose(export.encode(numpy(obs)), z.numpy(), atol=ATOL)
     for _ in range(10):
         action = agent.act(obs, z)
@@ -488,6 +488,6 @@ def test_the_deploy_loader_runs_without_torch(exported, tmp_path):
     got = np.load(tmp_path / "out.npz")
     action = agent.act(obs, z).numpy()
     np.testing.assert_allclose(got["action"], action, atol=ATOL)
-    np.testing.assert_allclose(got["z"], agent.infer_z("goal", obs).numpy(), atol=ATOL)
+    np.testing.assert_allclose(got["z"], agent.infer_goal(obs).numpy(), atol=ATOL)
     np.testing.assert_allclose(got["targets"], spec.default_pos + spec.action_scale * spec.action.clip * action,
                                atol=1e-4)

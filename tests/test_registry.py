@@ -95,7 +95,8 @@ def test_plugins_lists_distributions_and_reports_broken_ones(installed):
     assert "ufo-broken 3.2.1" in out and "this plugin is broken on purpose" in out
     assert "ufo-typo" in out and "ufo_robot" in out and "BROKEN" in out
     # plugins load in entry-point name order, so ufo-clash takes 'g1' first and ufo-robots' copy is refused
-    assert "robot 'g1' is already registered by ufo-clash; skipped" in out
+    assert ("robot 'g1' is registered by both ufo-clash (entry point 'ufo-clash') and ufo-robots (entry point "
+            "'ufo-robots'); the first one is kept") in out
     # the healthy plugins still load
     assert "motion sources: csv, npz, pkl" in out and "samplers: fixed-ratio" in out
 

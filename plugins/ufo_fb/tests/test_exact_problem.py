@@ -5,7 +5,7 @@ networks set through `FBConfig`; it learns only through `FBAgent.update` on a re
 The grid is small enough to solve exactly in numpy: optimal values by value iteration, the value of any
 policy and its successor measure by one linear solve. From that:
 
-* zero-shot reward inference: z = infer_z("reward", (sampled states, their rewards)), then the actor's greedy
+* zero-shot reward inference: z = infer_reward(sampled states, their rewards), then the actor's greedy
   policy π_z, evaluated exactly, returns on average ≥ 90 % of the optimum over the 36 single-goal rewards;
 * rewards never used as training latents (two goals of different worth, dense random rewards) still end well
   above a random policy, though below 90 % (see that test);
@@ -210,7 +210,7 @@ def _normalised_return(move_probs: np.ndarray, r: np.ndarray) -> float:
 def _infer(agent: FBAgent, setup: Setup, r: np.ndarray) -> torch.Tensor:
     """z from samples only: the sampled next states and the reward observed at each."""
     rewards = torch.from_numpy(r[setup.sample_cells]).float()
-    return agent.infer_z("reward", ({"state": setup.samples}, rewards))
+    return agent.infer_reward({"state": setup.samples}, rewards)
 
 
 def _greedy(agent: FBAgent, z: torch.Tensor) -> np.ndarray:

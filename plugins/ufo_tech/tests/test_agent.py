@@ -157,23 +157,21 @@ def test_state_dict_round_trip_into_a_fresh_agent(straight):
     assert fresh.z_buffer.size == trained.z_buffer.size
     goals = straight["trainer"].expert.windows(3, 1)
     goals = {k: v[:, 0] for k, v in goals.items()}
-    torch.testing.assert_close(fresh.infer_z("goal", goals), trained.infer_z("goal", goals))
+    torch.testing.assert_close(fresh.infer_goal(goals), trained.infer_goal(goals))
 
 
 def test_inference_tasks(straight):
     agent, expert = straight["trainer"].agent, straight["trainer"].expert
     d = agent.cfg.z_dim
     with pytest.raises(UnsupportedTaskError, match="reward prompting is FB's") as err:
-        agent.infer_z("reward", ({}, torch.zeros(3)))
+        agent.infer_reward({}, torch.zeros(3))
     assert isinstance(err.value, UfoError) and isinstance(err.value, NotImplementedError)
-    with pytest.raises(ValueError, match="unknown task"):
-        agent.infer_z("dance", None)
 
     motion = {k: v[0] for k, v in expert.windows(1, 20).items()}  # 20 frames of one clip
-    goal = agent.infer_z("goal", motion)
+    goal = agent.infer_goal(motion)
     assert goal.shape == (20, d)
     torch.testing.assert_close(goal.norm(dim=-1), torch.full((20,), math.sqrt(d)))
-    tracking = agent.infer_z("tracking", motion)
+    tracking = agent.infer_tracking(motion)
     w = tracking_weights(agent.cfg.tracking_horizon, agent.cfg.tracking_discount)
     expected = torch.stack([sum(w[k] * goal[min(t + k, 19)] for k in range(len(w))) for t in range(20)])
     torch.testing.assert_close(tracking, project_z(expected))
@@ -194,5 +192,5 @@ def test_free_geometry_with_future_pseudo_goals(tmp_path: Path):
     assert all(math.isfinite(v) for r in rows for v in r.values())
     assert rows[-1]["train/te_only"] == 0.0 and "train/actor_loss" in rows[-1]
     motion = {k: v[0] for k, v in trainer.expert.windows(1, 5).items()}
-    norms = trainer.agent.infer_z("goal", motion).norm(dim=-1)
+    norms = trainer.agent.infer_goal(motion).norm(dim=-1)
     assert not torch.allclose(norms, torch.full_like(norms, math.sqrt(cfg.agent["z_dim"])))  # not projected

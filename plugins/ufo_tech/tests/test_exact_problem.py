@@ -9,7 +9,7 @@ What it should learn is known in closed form here: the temporal distance between
   pairs like the true distances: Spearman's ρ between ||φ(s) − φ(g)|| and the shortest-path distance over all
   630 pairs of cells is ≥ 0.9. (The best a Euclidean embedding can do is the flat grid, ρ = 0.974: Euclidean
   distance is not monotone in Manhattan distance.)
-* With z = infer_z("goal", g) = φ(g), the actor's greedy policy, followed exactly, reaches g within
+* With z = infer_goal(g) = φ(g), the actor's greedy policy, followed exactly, reaches g within
   2·d(s, g) + 2 steps for ≥ 90 % of the (start, goal) pairs over held-out goals g and all other start cells s.
 * The reference's projected form ("sphere") and "future" pseudo-goals are only reported (printed and recorded
   as test properties), not asserted.
@@ -199,7 +199,7 @@ def train(geometry: str = "free", pseudo_goals: str = "in_batch", *, seed: int =
         agent.update(pretrain)
     assert not agent.rl_started
     if rl:
-        phi = agent.infer_z("goal", {"state": EYE[TRAIN_GOALS]})
+        phi = agent.infer_goal({"state": EYE[TRAIN_GOALS]})
         g = torch.Generator().manual_seed(seed + 2)
         replay = _collect(seed, STEPS, lambda: phi[torch.randint(len(TRAIN_GOALS), (WALKERS,), generator=g)])
         for _ in range(RL_UPDATES):
@@ -211,7 +211,7 @@ def train(geometry: str = "free", pseudo_goals: str = "in_batch", *, seed: int =
 # ---------------------------------------------------------------------------------------- exact answers
 def latent_spearman(agent: TeCHAgent) -> float:
     """Spearman's ρ between ||φ(s) − φ(g)|| and the shortest-path distance, over all pairs of distinct cells."""
-    phi = agent.infer_z("goal", {"state": EYE}).double().numpy()
+    phi = agent.infer_goal({"state": EYE}).double().numpy()
     latent = np.linalg.norm(phi[:, None] - phi[None], axis=-1)
     return float(spearmanr(latent[PAIRS], DIST[PAIRS]).statistic)
 
@@ -234,7 +234,7 @@ def _success(policy: Callable[[int], np.ndarray], goals: list[int]) -> float:
 
 def actor_success(agent: TeCHAgent, goals: list[int]) -> float:
     """The actor's greedy policy π(s, φ(g)) per goal, as moves per cell, followed exactly."""
-    z = agent.infer_z("goal", {"state": EYE})
+    z = agent.infer_goal({"state": EYE})
 
     def policy(goal: int) -> np.ndarray:
         return decode(agent.act({"state": EYE}, z[goal].expand(S, -1))).numpy()
@@ -244,7 +244,7 @@ def actor_success(agent: TeCHAgent, goals: list[int]) -> float:
 def optimal_success(agent: TeCHAgent, goals: list[int]) -> float:
     """The same for the exact optimal policy of the progress reward ||φ(g) − φ(s)|| − ||φ(g) − φ(s')|| at
     discount γ (value iteration): what a perfect actor could reach with this φ."""
-    phi = agent.infer_z("goal", {"state": EYE}).double().numpy()
+    phi = agent.infer_goal({"state": EYE}).double().numpy()
 
     def policy(goal: int) -> np.ndarray:
         to_goal = np.linalg.norm(phi - phi[goal], axis=-1)
@@ -323,7 +323,7 @@ def test_other_forms_are_reported(one_thread: None, record_property: Callable[[s
     one step may cross half the diameter) and "future" pseudo-goals. Same schedule; the "future" forms run
     the TE phase only (time), so their actor is not scored, but the optimal policy of their φ is."""
     agent, _ = train(geometry, pseudo_goals, rl=rl)
-    phi = agent.infer_z("goal", {"state": EYE}).numpy()
+    phi = agent.infer_goal({"state": EYE}).numpy()
     latent = np.linalg.norm(phi[:, None] - phi[None], axis=-1)
     numbers = {"spearman": latent_spearman(agent), "optimal_held_out": optimal_success(agent, HELD_OUT),
                "one_step": float(latent[DIST == 1].mean()), "max": float(latent.max())}

@@ -6,7 +6,7 @@ latent schedule, replay batches that update the observation normalizer, expert t
 critics, the auxiliary "sim-to-real" critic, the actor's regularised objective, and checkpoint state. An agent
 subclasses `LatentActorCritic`, builds its networks (a module with `normalizer`, `actor` and, when
 `reg_coeff_aux > 0`, `aux_critic`), calls `_init_learning` with its optimizer groups and implements `_draw`,
-`_learn`, `infer_z`, `_expert_tracking_latents` and `_latent_encoder` (which network encodes a state, for
+`_learn`, the `infer_*` prompts, `_expert_tracking_latents` and `_latent_encoder` (which network encodes a state, for
 export).
 
 An update is split in two. `_draw` picks the batch (replay rows, expert frames) as raw tensors on the device;
@@ -29,8 +29,7 @@ from ufo_core.export.modules import EncoderExport, ExportModule, PolicyExport
 from ufo_core.nn import Critic, LatentEncoder, Optimizers, check_aux_scaling, concat, sample_action
 from ufo_core.nn.config import LatentAgentConfig
 from ufo_core.nn.precision import compile_networks, compiled_calls, set_compute_dtype
-from ufo_core.protocols import AgentContext
-from ufo_core.train.replay import ReplayBuffer
+from ufo_core.protocols import AgentContext, Replay
 
 Obs = Mapping[str, Tensor]
 ParamGroups = dict[str, tuple[Any, float]]
@@ -40,6 +39,11 @@ class LatentActorCritic:
     name: ClassVar[str]
     cfg: LatentAgentConfig
     nets: nn.Module
+
+    @classmethod
+    def warmup_phases(cls, cfg: LatentAgentConfig) -> dict[str, int]:
+        """None unless the algorithm has one (TeCH's TE-only pretraining)."""
+        return {}
 
     def __init__(self, cfg: LatentAgentConfig, ctx: AgentContext, *, needs_expert: bool, expert_off: str):
         """`needs_expert`: whether this configuration reads expert motions; `expert_off`: the settings that
@@ -71,7 +75,7 @@ class LatentActorCritic:
         self._fresh_latents: Tensor | None = None  # the training latents `_learn` mixed, for the z buffer
 
     # ------------------------------------------------------------------ learning
-    def update(self, replay: ReplayBuffer) -> dict[str, Tensor]:
+    def update(self, replay: Replay) -> dict[str, Tensor]:
         inputs, key = self._draw(replay)
         metrics = self._learner(inputs, key)
         if self._fresh_latents is not None:
@@ -82,7 +86,7 @@ class LatentActorCritic:
         with compiled_calls():
             return self._learn(inputs)
 
-    def _draw(self, replay: ReplayBuffer) -> tuple[dict[str, Tensor], Any]:
+    def _draw(self, replay: Replay) -> tuple[dict[str, Tensor], Any]:
         """(inputs, key): this update's raw batch as flat named tensors on the device, and the Python state
         `_learn` branches on (hashable; one CUDA graph per value)."""
         raise NotImplementedError
@@ -106,7 +110,7 @@ class LatentActorCritic:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ batches
-    def _draw_replay(self, replay: ReplayBuffer, *, future_keys: tuple[str, ...] = (),
+    def _draw_replay(self, replay: Replay, *, future_keys: tuple[str, ...] = (),
                      future_mean: float = 10.0) -> dict[str, Tensor]:
         """A raw replay batch with the next (and, for `future_keys`, future) observations of every key."""
         return replay.sample(self.cfg.batch_size, generator=self.generator,
@@ -192,14 +196,14 @@ class LatentActorCritic:
     def export_modules(self) -> dict[str, ExportModule]:
         """The deployable networks as independent CPU copies (`ufo export` writes them to ONNX): "policy"
         (the actor's observation keys and z → the deterministic `act`) and "encoder" (the encoder's
-        observation keys → z, as `infer_z("goal")`), each with the observation normalizer inside."""
+        observation keys → z, as `infer_goal`), each with the observation normalizer inside."""
         n, cfg, dims = self.nets, self.cfg, self.ctx.obs_dims
         encoder, keys = self._latent_encoder()
         return {"policy": PolicyExport(n.normalizer, n.actor, cfg.actor.keys, dims, cfg.z_dim, self.ctx.action_dim),
                 "encoder": EncoderExport(n.normalizer, encoder, keys, dims, cfg.z_dim)}
 
     def _latent_encoder(self) -> tuple[LatentEncoder, list[str]]:
-        """The network that maps a state's normalised observations to its latent (what `infer_z("goal")`
+        """The network that maps a state's normalised observations to its latent (what `infer_goal`
         applies) and the observation keys it reads, in order."""
         raise NotImplementedError
 

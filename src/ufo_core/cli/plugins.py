@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from rich.markup import escape
 from rich.tree import Tree
 
 from ufo_core.cli.common import console
@@ -15,12 +16,13 @@ def plugins() -> None:
     tree = Tree("[bold]ufo plugins[/] (entry-point group 'ufo')")
     for record in registry.plugins:
         status = "" if record.ok else " [bold red]BROKEN[/]"
-        node = tree.add(f"[bold]{record.distribution}[/] {record.version}  [dim]{record.name} = {record.module}[/]"
-                        f"{status}")
+        # every text a plugin controls is escaped: an error such as "[/usr/lib/x.so]" is not rich markup
+        node = tree.add(f"[bold]{escape(record.distribution)}[/] {escape(record.version)}  "
+                        f"[dim]{escape(record.name)} = {escape(record.module)}[/]{status}")
         for kind, names in record.registered.items():
-            node.add(f"{kind.replace('_', ' ')}: {', '.join(names)}")
+            node.add(escape(f"{kind.replace('_', ' ')}: {', '.join(names)}"))
         if record.ok and not record.registered:
             node.add("[dim](registers nothing)[/]")
         for error in record.errors:
-            node.add(f"[red]{error.strip()}[/]")
+            node.add(f"[red]{escape(error.strip())}[/]")
     console.print(tree)

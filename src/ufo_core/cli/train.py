@@ -104,7 +104,7 @@ def train(
                              "size changed): the resumed run refills replay and is not identical to an "
                              "uninterrupted one[/]"))
 
-    headline = getattr(agent_cls, "headline_metrics", ())
+    headline = agent_cls.headline_metrics
 
     def show(row: dict[str, float]) -> None:
         if "eval/fall_rate" in row:  # the training-time evaluation (the untrained policy at step 0)

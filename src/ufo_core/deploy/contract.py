@@ -172,7 +172,7 @@ class Contract:
     observations: Observations
     latent: Latent
     policy: Network  # observation keys and z → action
-    encoder: Network | None  # observation keys of a state → its z (B for FB, φ for TeCH), as `infer_z("goal")`
+    encoder: Network | None  # observation keys of a state → its z (B for FB, φ for TeCH), as `infer_goal`
     onnx_opset: int
     source: Source
 

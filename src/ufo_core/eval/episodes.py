@@ -112,6 +112,6 @@ def tracking_latents(agent: Agent, env: HumanoidEnv, flat: Tensor, lengths: Tens
     for w in range(flat.shape[0]):
         n = int(lengths[w])
         obs = env.reference_observations(flat[w, :n])
-        z = agent.infer_z("tracking", {k: v.to(device) for k, v in obs.items()})[: n - 1]
+        z = agent.infer_tracking({k: v.to(device) for k, v in obs.items()})[: n - 1]
         out.append(torch.cat([z, z[-1:].expand(flat.shape[1] - n, -1)]))
     return torch.stack(out)

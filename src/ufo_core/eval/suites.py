@@ -4,7 +4,7 @@ Each suite runs the trained policy and, in the same batch of worlds and with the
 that any useful policy must beat: the agent freshly initialised with the run's seed ("untrained", which also
 infers its own latents) and a policy that holds the default pose ("default_pose"). Evaluation runs without
 domain randomisation or observation noise unless asked, every episode has its own world, and the latents
-come from the agent's `infer_z`.
+come from the agent's `infer_tracking`, `infer_goal` and `infer_reward`.
 """
 
 from __future__ import annotations
@@ -190,9 +190,9 @@ class Evaluator:
         agents = self._agents(env)
         out: dict[str, Any] = {"goals": labels, "steps": s.goal_steps, "threshold": s.goal_threshold,
                                "policies": {}}
-        trained_z = agents["trained"].infer_z("goal", goal_obs)
+        trained_z = agents["trained"].infer_goal(goal_obs)
         for name, agent in agents.items():
-            z = trained_z if agent is None or name == "trained" else agent.infer_z("goal", goal_obs)
+            z = trained_z if agent is None or name == "trained" else agent.infer_goal(goal_obs)
             rollout = run_episodes(env, self._policy(agent, env), z, s.goal_steps, start_frames=start,
                                    device=run.device)
             results = metrics.goal_reaching(rollout.qpos[:, 1:, env.qpos_addr.cpu()], target,
@@ -228,7 +228,7 @@ class Evaluator:
                                "samples": int(flat.numel()), "policies": {}}
 
         def latents(agent: Agent) -> torch.Tensor:
-            return torch.stack([agent.infer_z("reward", (obs, evaluate_reward(fn, state, name=name).to(run.device)))
+            return torch.stack([agent.infer_reward(obs, evaluate_reward(fn, state, name=name).to(run.device))
                                 for name, fn in rewards])
 
         try:

@@ -82,7 +82,7 @@ class PolicyExport(ExportModule):
 
 
 class EncoderExport(ExportModule):
-    """(observation keys of a state…) → its latent z: the agent's `infer_z("goal")` (FB's B, TeCH's φ),
+    """(observation keys of a state…) → its latent z: the agent's `infer_goal` (FB's B, TeCH's φ),
     on the sphere of radius √z_dim when the encoder projects there."""
 
     def __init__(self, normalizer: ObsNormalizer, encoder: LatentEncoder, keys: Sequence[str],

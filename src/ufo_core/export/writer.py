@@ -79,15 +79,11 @@ def export_agent(agent: Agent, env: HumanoidEnv, out: Path, *, source: Source, o
 
 
 def _modules(agent: Agent) -> dict[str, ExportModule]:
-    export_modules = getattr(agent, "export_modules", None)
-    if export_modules is None:
-        raise ExportError(f"the '{agent.name}' agent does not support export: it has no export_modules() method "
-                          "(see the Agent protocol in ufo_core.protocols)")
     try:
-        modules = export_modules()
-    except NotImplementedError:
-        raise ExportError(f"the '{agent.name}' agent does not support export: it does not say which network "
-                          "encodes a state (_latent_encoder)") from None
+        modules = agent.export_modules()
+    except NotImplementedError as exc:  # UnsupportedTaskError, or a LatentActorCritic without _latent_encoder
+        raise ExportError(f"the '{agent.name}' agent does not support export: "
+                          f"{exc or 'it does not say which network encodes a state (_latent_encoder)'}") from None
     if "policy" not in modules:
         raise ExportError(f"the '{agent.name}' agent's export_modules() has no 'policy' (it has {sorted(modules)})")
     return modules

@@ -1,10 +1,11 @@
 """Load every plugin of the `ufo` entry-point group and index what it registers.
 
 Plugins load in entry-point name order; on a name clash the first one keeps the name.
-Loading is per plugin: one that fails to import, implements an unknown hook, raises from a hook, or
-registers a name another plugin already took is recorded with its error and the others still load. That is
-why this walks the entry points itself instead of calling pluggy's `load_setuptools_entrypoints`, which stops
-at the first failure.
+Loading is per plugin: one that fails to import (any exception, SystemExit included; only KeyboardInterrupt
+goes through), implements an unknown hook, raises from a hook, registers something that does not fit its
+contract (`ufo_core.registry.conformance`) or a name already taken is recorded with its error and the others
+still load. That is why this walks the entry points itself instead of calling pluggy's
+`load_setuptools_entrypoints`, which stops at the first failure.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import pluggy
 
 from ufo_core.errors import ConfigError
 from ufo_core.registry import hookspecs
+from ufo_core.registry.conformance import contract_violations
 
 ENTRY_POINT_GROUP = "ufo"
 KINDS = {"agents": "ufo_agents", "robots": "ufo_robots", "motion_sources": "ufo_motion_sources",
@@ -47,6 +49,7 @@ class Registry:
     def __init__(self) -> None:
         self.plugins: list[PluginRecord] = []
         self.items: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
+        self._owners: dict[str, dict[str, PluginRecord]] = {kind: {} for kind in KINDS}
         self._pm = pluggy.PluginManager(hookspecs.PROJECT)
         self._pm.add_hookspecs(hookspecs)
 
@@ -60,7 +63,9 @@ class Registry:
                                   version=dist.version if dist else "?")
             try:
                 module = ep.load()
-            except Exception as exc:  # a broken plugin must not take the others down
+            except KeyboardInterrupt:
+                raise
+            except BaseException as exc:  # a broken plugin (even one calling sys.exit) must not take the others down
                 record.errors.append(f"import failed: {type(exc).__name__}: {exc}")
             else:
                 registry.add(module, record)
@@ -83,20 +88,36 @@ class Registry:
                     continue
                 try:
                     objects = list(impl.function() or [])
-                except Exception as exc:
+                except KeyboardInterrupt:
+                    raise
+                except BaseException as exc:
                     record.errors.append(f"{hook_name} raised {type(exc).__name__}: {exc}\n"
                                          f"{traceback.format_exc(limit=-1)}")
                     continue
                 for obj in objects:
-                    name = getattr(obj, "name", None)
-                    if not isinstance(name, str) or not name:
-                        record.errors.append(f"{hook_name} returned {obj!r} without a string `name`")
-                    elif name in self.items[kind]:
-                        owner = next(p.distribution for p in self.plugins if name in p.registered.get(kind, []))
-                        record.errors.append(f"{kind[:-1]} '{name}' is already registered by {owner}; skipped")
-                    else:
-                        self.items[kind][name] = obj
-                        record.registered.setdefault(kind, []).append(name)
+                    self._register(kind, hook_name, obj, record)
+
+    def _register(self, kind: str, hook_name: str, obj: Any, record: PluginRecord) -> None:
+        """Index one object a hook returned, or record on `record` why it was refused."""
+        label = kind[:-1].replace("_", " ")
+        name = getattr(obj, "name", None)
+        if not isinstance(name, str) or not name:
+            record.errors.append(f"{hook_name} returned {obj!r} without a string `name`")
+            return
+        if problems := contract_violations(kind, obj):
+            record.errors.append(f"{label} '{name}' refused: it {'; it '.join(problems)}")
+            return
+        owner = self._owners[kind].get(name)
+        if owner is not None:
+            first = f"{owner.distribution} (entry point '{owner.name}')"
+            here = f"{record.distribution} (entry point '{record.name}')"
+            where = f"twice by {here}" if owner is record else f"by both {first} and {here}"
+            record.errors.append(f"{label} '{name}' is registered {where}; the first one is kept, this one is "
+                                 "skipped: uninstall one of them or give one another name")
+            return
+        self.items[kind][name] = obj
+        self._owners[kind][name] = record
+        record.registered.setdefault(kind, []).append(name)
 
     def get(self, kind: str, name: str) -> Any:
         try:

@@ -97,13 +97,11 @@ def schedule_warnings(cfg: RunConfig, agent_cls: type[Agent], world_size: int = 
         first = (t.seed_steps // t.update_every + 1) * t.update_every * world_size
         out.append(f"{NO_UPDATE}: {why}, so its checkpoint is the untrained policy; raise --env-steps to at "
                    f"least {first:,} or lower train.seed_steps")
-    phases = getattr(agent_cls, "warmup_phases", None)
-    if phases is not None:
-        agent_cfg = agent_cls.Config.from_data(cfg.agent, source="agent")
-        for name, steps in phases(agent_cfg).items():
-            if steps > per_rank:
-                out.append(f"{name} lasts until replay holds {steps:,} transitions{ranks}, longer than this run's "
-                           f"{per_rank:,}: the policy never gets past it; raise --env-steps or shorten the phase")
+    agent_cfg = agent_cls.Config.from_data(cfg.agent, source="agent")
+    for name, steps in agent_cls.warmup_phases(agent_cfg).items():
+        if steps > per_rank:
+            out.append(f"{name} lasts until replay holds {steps:,} transitions{ranks}, longer than this run's "
+                       f"{per_rank:,}: the policy never gets past it; raise --env-steps or shorten the phase")
     return out
 
 

@@ -26,9 +26,9 @@ from torch import Tensor, nn
 
 from ufo_core.agents.latent import RolloutLatents, ZBuffer
 from ufo_core.errors import UnsupportedTaskError
+from ufo_core.export.modules import EncoderExport, ExportModule, PolicyExport
 from ufo_core.nn import ObsNormalizer, Optimizers, build_actor, build_encoder, check_keys, concat, sample_action
-from ufo_core.protocols import AgentContext
-from ufo_core.train.replay import ReplayBuffer
+from ufo_core.protocols import AgentContext, Replay
 from ufo_gcsl.config import PRESETS, GCSLConfig
 
 Obs = Mapping[str, Tensor]
@@ -50,14 +50,19 @@ class GCSLNetworks(nn.Module):
 class GCSLAgent:
     name: ClassVar[str] = "gcsl"  # what `ufo train --algo` takes
     Config: ClassVar[type[GCSLConfig]] = GCSLConfig
-    headline_metrics: ClassVar[tuple[str, ...]] = ("bc_loss", "goal_offset")  # optional: what `ufo train` prints
+    headline_metrics: ClassVar[tuple[str, ...]] = ("bc_loss", "goal_offset")  # what `ufo train` prints per row
 
     @classmethod
     def presets(cls) -> dict[str, dict[str, Any]]:
         return PRESETS
 
+    @classmethod
+    def warmup_phases(cls, cfg: GCSLConfig) -> dict[str, int]:
+        """None: the policy learns from the first update on."""
+        return {}
+
     def __init__(self, cfg: GCSLConfig, ctx: AgentContext):
-        self.cfg, self.device = cfg, ctx.device
+        self.cfg, self.ctx, self.device = cfg, ctx, ctx.device
         self.nets = GCSLNetworks(cfg, ctx.obs_dims, ctx.action_dim).to(self.device)
         self.obs_keys = sorted(self.nets.normalizer.norms.keys())
         self.optimizers = Optimizers({"encoder": (self.nets.encoder.parameters(), cfg.lr_encoder),
@@ -81,7 +86,7 @@ class GCSLAgent:
             return mean if deterministic else sample_action(mean, self.cfg.actor_std, None, self.generator)
 
     # ------------------------------------------------------------------ learning
-    def update(self, replay: ReplayBuffer) -> dict[str, Tensor]:
+    def update(self, replay: Replay) -> dict[str, Tensor]:
         cfg, n = self.cfg, self.nets
         batch = replay.sample(cfg.batch_size, generator=self.generator, future_mean=cfg.future_mean,
                               future_keys=tuple(f"obs/{k}" for k in cfg.encoder.keys))
@@ -98,19 +103,29 @@ class GCSLAgent:
         return {"bc_loss": loss.detach(), "goal_offset": batch["future_offset"].float().mean()}
 
     # ------------------------------------------------------------------ inference
-    def infer_z(self, task: str, data: Any) -> Tensor:
-        """Latents for a task. "goal": data = observations of goal states (dict of (N, dim)) → z = E(s_g) per
-        row. "tracking": data = observations of a motion's T frames → z_t = E(s_{t+1}): step t aims at the next
-        frame (the last frame repeats). "reward" is not supported: GCSL learns no value of a reward."""
-        if task == "reward":
-            raise UnsupportedTaskError("GCSL has no reward prompting: it learns to reach goals, not the value of a "
-                                       "reward. Use task 'goal' or 'tracking', or an agent that supports rewards "
-                                       "(e.g. --algo fb).")
-        if task not in ("goal", "tracking"):
-            raise ValueError(f"unknown task '{task}' for the GCSL agent: choose goal or tracking")
-        with torch.no_grad():
-            z = self._encode(self.nets.normalizer(data))
-        return z if task == "goal" else torch.cat([z[1:], z[-1:]])
+    @torch.no_grad()
+    def infer_goal(self, obs: Obs) -> Tensor:
+        """z = E(s_g), one per goal state (dict of (N, dim))."""
+        return self._encode(self.nets.normalizer(obs))
+
+    def infer_tracking(self, obs: Obs) -> Tensor:
+        """z_t = E(s_{t+1}) over a motion's T frames: step t aims at the next frame (the last frame repeats)."""
+        z = self.infer_goal(obs)
+        return torch.cat([z[1:], z[-1:]])
+
+    def infer_reward(self, obs: Obs, rewards: Tensor) -> Tensor:
+        """Not supported: GCSL learns no value of a reward."""
+        raise UnsupportedTaskError("GCSL has no reward prompting: it learns to reach goals, not the value of a "
+                                   "reward. Use a goal or tracking prompt, or an agent that supports rewards "
+                                   "(e.g. --algo fb).")
+
+    # ------------------------------------------------------------------ export
+    def export_modules(self) -> dict[str, ExportModule]:
+        """What `ufo export` writes to ONNX: the deterministic `act` and the goal encoder `infer_goal`, each with
+        the normalizer inside (CPU copies: exporting never touches the agent)."""
+        n, cfg, dims = self.nets, self.cfg, self.ctx.obs_dims
+        return {"policy": PolicyExport(n.normalizer, n.actor, cfg.actor.keys, dims, cfg.z_dim, self.ctx.action_dim),
+                "encoder": EncoderExport(n.normalizer, n.encoder, cfg.encoder.keys, dims, cfg.z_dim)}
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

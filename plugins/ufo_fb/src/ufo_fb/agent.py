@@ -34,8 +34,7 @@ from ufo_core.nn import (
     project_z,
     soft_update,
 )
-from ufo_core.protocols import AgentContext
-from ufo_core.train.replay import ReplayBuffer
+from ufo_core.protocols import AgentContext, Replay
 from ufo_fb.config import PRESETS, FBConfig
 from ufo_fb.losses import fb_measure_loss, orthonormality_loss
 
@@ -100,7 +99,7 @@ class FBAgent(LatentActorCritic):
         return project_z(windows.mean(-1))
 
     # ------------------------------------------------------------------ learning
-    def _draw(self, replay: ReplayBuffer) -> tuple[dict[str, Tensor], None]:
+    def _draw(self, replay: Replay) -> tuple[dict[str, Tensor], None]:
         inputs = self._draw_replay(replay)
         if self.cpr or self.cfg.expert_asm_ratio > 0:
             inputs |= self._draw_expert()
@@ -181,26 +180,26 @@ class FBAgent(LatentActorCritic):
     def _latent_encoder(self) -> tuple[LatentEncoder, list[str]]:
         return self.nets.backward_map, self.cfg.backward.keys
 
-    def infer_z(self, task: str, data: Any) -> Tensor:
-        """Latents for a task. "goal": data = observations of goal states → one z per row. "tracking":
-        data = observations of a motion (T frames) → z_t = project(mean B over frames t+1..t+seq) per step
-        (the training window, also for inference). "reward": data = (observations s', rewards r) → one
-        z = project(Σ r_i B(s'_i))."""
+    @torch.no_grad()
+    def infer_goal(self, obs: Obs) -> Tensor:
+        """z = B(s_g), one per goal state."""
+        return self.nets.backward_map(concat(self.nets.normalizer(obs), self.cfg.backward.keys))
+
+    @torch.no_grad()
+    def infer_tracking(self, obs: Obs) -> Tensor:
+        """z_t = project(mean B over frames t+1..t+seq) per step (the training window, also for inference)."""
+        b = self.infer_goal(obs)
+        seq = self.cfg.seq_length
+        padded = torch.cat([b[1:], b[-1:].expand(seq, -1)])  # the last frames repeat the final state
+        return project_z(padded.unfold(0, seq, 1)[: b.shape[0]].mean(-1))
+
+    @torch.no_grad()
+    def infer_reward(self, obs: Obs, rewards: Tensor) -> Tensor:
+        """z = project(Σ r_i B(s'_i)) over the sampled states s' and their rewards r, in inference batches."""
         n = self.nets
-        with torch.no_grad():
-            if task == "goal":
-                return n.backward_map(concat(n.normalizer(data), self.cfg.backward.keys))
-            if task == "tracking":
-                b = n.backward_map(concat(n.normalizer(data), self.cfg.backward.keys))
-                seq = self.cfg.seq_length
-                padded = torch.cat([b[1:], b[-1:].expand(seq, -1)])  # the last frames repeat the final state
-                return project_z(padded.unfold(0, seq, 1)[: b.shape[0]].mean(-1))
-            if task == "reward":
-                obs, reward = data
-                total = torch.zeros(self.cfg.z_dim, device=self.device)
-                size = self.cfg.inference_batch_size
-                for i in range(0, reward.shape[0], size):
-                    chunk = n.normalizer({k: v[i:i + size] for k, v in obs.items()})
-                    total += (reward[i:i + size, None] * n.backward_map(concat(chunk, self.cfg.backward.keys))).sum(0)
-                return project_z(total)
-        raise ValueError(f"unknown task '{task}' for the FB agent: choose goal, tracking or reward")
+        total = torch.zeros(self.cfg.z_dim, device=self.device)
+        size = self.cfg.inference_batch_size
+        for i in range(0, rewards.shape[0], size):
+            chunk = n.normalizer({k: v[i:i + size] for k, v in obs.items()})
+            total += (rewards[i:i + size, None] * n.backward_map(concat(chunk, self.cfg.backward.keys))).sum(0)
+        return project_z(total)

@@ -35,8 +35,7 @@ from ufo_core.nn import (
     discriminator_loss,
     project_z,
 )
-from ufo_core.protocols import AgentContext
-from ufo_core.train.replay import ReplayBuffer
+from ufo_core.protocols import AgentContext, Replay
 from ufo_tech.config import PRESETS, TeCHConfig
 from ufo_tech.losses import discounted_window, dual_loss, progress_reward, te_objective, tracking_weights
 
@@ -78,8 +77,8 @@ class TeCHAgent(LatentActorCritic):
 
     @classmethod
     def warmup_phases(cls, cfg: TeCHConfig) -> dict[str, int]:
-        """The optional Agent member `ufo train` reads to warn of a run shorter than a warm-up: only φ and λ
-        learn until replay holds `te_pretrain_env_steps` transitions."""
+        """Only φ and λ learn until replay holds `te_pretrain_env_steps` transitions (`ufo train` warns of a run
+        shorter than that)."""
         return {"TeCH's TE-only pretraining (agent.te_pretrain_env_steps; only φ and λ learn)":
                 cfg.te_pretrain_env_steps}
 
@@ -120,7 +119,7 @@ class TeCHAgent(LatentActorCritic):
                               project=self.cfg.latent_geometry == "sphere")
 
     def _expert_tracking_latents(self, k: int) -> Tensor:
-        """The tracking latents (as `infer_z("tracking")`) of k expert windows."""
+        """The tracking latents (as `infer_tracking`) of k expert windows."""
         cfg = self.cfg
         frames = self.ctx.expert.windows(k, cfg.rollout_expert_length + cfg.tracking_horizon)
         with torch.no_grad():
@@ -128,7 +127,7 @@ class TeCHAgent(LatentActorCritic):
             return self._tracking(phi)[:, :cfg.rollout_expert_length]
 
     # ------------------------------------------------------------------ learning
-    def _draw(self, replay: ReplayBuffer) -> tuple[dict[str, Tensor], bool]:
+    def _draw(self, replay: Replay) -> tuple[dict[str, Tensor], bool]:
         """The key is the phase: TE-only pretraining and RL are two different steps."""
         cfg = self.cfg
         if not self.rl_started:
@@ -217,22 +216,23 @@ class TeCHAgent(LatentActorCritic):
     def _latent_encoder(self) -> tuple[LatentEncoder, list[str]]:
         return self.nets.goal_encoder, self.phi_keys
 
-    def infer_z(self, task: str, data: Any) -> Tensor:
-        """Latents for a task. "goal": data = observations of goal states → z = φ(s_g) per row. "tracking":
-        data = observations of a motion (T frames) → z_t = Σ_{k=0}^{H} w_k φ(s_{t+k}), w_k ∝ γ_w^k, Σ w = 1
-        (frames past the end repeat the last), projected in the sphere geometry. "reward" is not supported."""
-        n = self.nets
-        if task == "reward":
-            raise UnsupportedTaskError(
-                "reward prompting is FB's, not TeCH's: TeCH's latents are goals in φ-space, and it learns no "
-                "successor measure to turn a reward into a latent. Use task 'goal' or 'tracking', or train the FB "
-                "agent (--algo fb) for reward prompting.")
-        with torch.no_grad():
-            if task == "goal":
-                return self._phi(n.normalizer(data))
-            if task == "tracking":
-                return self._tracking(self._phi(n.normalizer(data)))
-        raise ValueError(f"unknown task '{task}' for the TeCH agent: choose goal or tracking")
+    @torch.no_grad()
+    def infer_goal(self, obs: Obs) -> Tensor:
+        """z = φ(s_g), one per goal state."""
+        return self._phi(self.nets.normalizer(obs))
+
+    @torch.no_grad()
+    def infer_tracking(self, obs: Obs) -> Tensor:
+        """z_t = Σ_{k=0}^{H} w_k φ(s_{t+k}), w_k ∝ γ_w^k, Σ w = 1 (frames past the end repeat the last), projected
+        in the sphere geometry."""
+        return self._tracking(self.infer_goal(obs))
+
+    def infer_reward(self, obs: Obs, rewards: Tensor) -> Tensor:
+        """Not TeCH's: it learns no successor measure to turn a reward into a latent."""
+        raise UnsupportedTaskError(
+            "reward prompting is FB's, not TeCH's: TeCH's latents are goals in φ-space, and it learns no "
+            "successor measure to turn a reward into a latent. Use a goal or tracking prompt, or train the FB "
+            "agent (--algo fb) for reward prompting.")
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

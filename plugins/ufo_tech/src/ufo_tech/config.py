@@ -19,7 +19,7 @@ What differs from the reference, on purpose (dossier section 10):
   also fed expert s and s': expert frames have last_action = 0 (and no observation noise), which pulls the
   last_action mean to 0 and inflates its variance, and the actor is deployed on rollout-like inputs, so the
   normalizer should describe those. Expert observations are normalised with the same statistics.
-* Reward prompting is FB's: `infer_z("reward", ...)` raises (item 3: the reference returned φ of every sample).
+* Reward prompting is FB's: `infer_reward` raises (item 3: the reference returned φ of every sample).
 
 Options beyond the reference (the TeCH issue, items 3-5):
 
