@@ -7,11 +7,15 @@ import os
 import subprocess
 import sys
 import textwrap
+import types
 from pathlib import Path
 
 import pytest
 
-from ufo_core.registry import get_registry
+from ufo_core.motion.readers import CsvSource, NpzSource
+from ufo_core.motion.sampler import FixedRatioSampler
+from ufo_core.registry import PluginRecord, Registry, get_registry, hookimpl
+from ufo_core.registry.conformance import contract_violations
 
 GOOD = '''
 from ufo_core.registry import hookimpl
@@ -27,7 +31,8 @@ def ufo_robots():
                      contact_bodies=["base"], standing_height=0.5)
     return [spec]
 '''
-BROKEN = "raise RuntimeError('this plugin is broken on purpose')\n"
+# SystemExit is no Exception, and "[/usr/lib/...]" would be a closing tag to rich: neither may stop `ufo plugins`
+BROKEN = "raise SystemExit('this plugin is broken on purpose [/usr/lib/libbroken.so]')\n"
 TYPO = '''
 from ufo_core.registry import hookimpl
 
@@ -92,7 +97,8 @@ def test_plugins_lists_distributions_and_reports_broken_ones(installed):
     assert result.returncode == 0, result.stderr
     out = result.stdout
     assert "ufo-toy 3.2.1" in out and "robots: toy-bot" in out
-    assert "ufo-broken 3.2.1" in out and "this plugin is broken on purpose" in out
+    assert "ufo-broken 3.2.1" in out
+    assert "import failed: SystemExit: this plugin is broken on purpose [/usr/lib/libbroken.so]" in out
     assert "ufo-typo" in out and "ufo_robot" in out and "BROKEN" in out
     # plugins load in entry-point name order, so ufo-clash takes 'g1' first and ufo-robots' copy is refused
     assert ("robot 'g1' is registered by both ufo-clash (entry point 'ufo-clash') and ufo-robots (entry point "
@@ -122,3 +128,67 @@ def test_core_registers_through_its_own_entry_point():
     record = next(p for p in get_registry().plugins if p.name == "ufo-core")
     assert record.distribution == "ufo" and record.ok
     assert record.registered["motion_sources"] == ["csv", "npz", "pkl"]
+
+
+def _plugin(**hooks) -> types.ModuleType:
+    """A real plugin module whose hooks return the given lists."""
+    module = types.ModuleType("ufo_inline_plugin")
+    for hook, objects in hooks.items():
+        setattr(module, hook, hookimpl(lambda objects=objects: objects))
+    return module
+
+
+def _record(name: str, dist: str) -> PluginRecord:
+    return PluginRecord(name=name, module=f"{name}.plugin", distribution=dist, version="1.0")
+
+
+def test_two_objects_of_one_name_in_one_plugin_are_an_error_not_a_crash():
+    spec = get_registry().robot("g1")
+    registry, record = Registry(), _record("twins", "ufo-twins")
+    registry.add(_plugin(ufo_robots=[spec, spec.model_copy()]), record)
+    assert record.registered == {"robots": ["g1"]}
+    assert record.errors == ["robot 'g1' is registered twice by ufo-twins (entry point 'twins'); the first one is "
+                             "kept, this one is skipped: uninstall one of them or give one another name"]
+
+
+class HalfAgent:
+    """An agent of the old, stringly typed surface: no typed prompts, no warm-up or export members."""
+
+    name = "half"
+    Config = None
+    headline_metrics = ()
+
+    @classmethod
+    def presets(cls):
+        return {}
+
+    def rollout_latents(self, obs, episode_step): ...
+    def act(self, obs, z, *, deterministic=True): ...
+    def update(self, replay): ...
+    def infer_z(self, task, data): ...
+    def state_dict(self): ...
+    def load_state_dict(self, state): ...
+
+
+class NoProbabilities(FixedRatioSampler):
+    name = "no-probabilities"
+    probabilities = None  # shadowed: present, but not a method
+
+
+def test_registration_checks_each_object_against_its_protocol():
+    registry, record = Registry(), _record("partial", "ufo-partial")
+    built = FixedRatioSampler([0], [1.0], seed=0)
+    registry.add(_plugin(ufo_agents=[HalfAgent], ufo_samplers=[NoProbabilities, built],
+                         ufo_motion_sources=[CsvSource(), NpzSource]), record)
+    assert record.registered == {"motion_sources": ["csv"]}  # the one object that fits
+    assert record.errors == [
+        "agent 'half' refused: it lacks warmup_phases, infer_tracking, infer_goal, infer_reward, export_modules "
+        "(the Agent protocol in ufo_core.protocols)",
+        f"motion source 'npz' refused: it must be an instance, got {NpzSource!r}",
+        "sampler 'no-probabilities' refused: it has probabilities but not as method(s) (the Sampler protocol in "
+        "ufo_core.protocols)",
+        f"sampler 'fixed-ratio' refused: it must be the class itself (the core builds it), got {built!r}"]
+    # what the core and the installed plugins register fits its contract
+    for kind, items in get_registry().items.items():
+        for name, obj in items.items():
+            assert contract_violations(kind, obj) == [], (kind, name)
