@@ -66,6 +66,9 @@ class EnvConfig(StrictModel):
     #: joint torque limit: "dc-motor" (the reference's: the limit falls linearly from the effort limit at rest
     #: to 0 at the velocity limit when pushing along the motion) or "clamped" (the effort limit at any speed)
     actuator: Literal["dc-motor", "clamped"] = "dc-motor"
+    #: the registered sampler (`ufo plugins`) that draws each reset's 10 s window; expert windows follow its
+    #: probabilities. The core's "fixed-ratio" keeps the manifest's dataset shares, priorities within each
+    sampler: str = Field("fixed-ratio", min_length=1)
 
     @property
     def decimation(self) -> int:

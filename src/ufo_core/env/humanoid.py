@@ -56,8 +56,8 @@ class HumanoidEnv:
         self.library = library
         self.sampler = None
         if library is not None:
-            self.sampler = (library.train_sampler(seed=cfg.seed) if clips is None
-                            else library.sampler_over(clips, seed=cfg.seed))
+            self.sampler = (library.train_sampler(seed=cfg.seed, sampler=cfg.sampler) if clips is None
+                            else library.sampler_over(clips, seed=cfg.seed, sampler=cfg.sampler))
             clips = library.split("train") if clips is None else clips
         self.clips = clips
         self.motions = MotionStates.from_clips(clips, self.device) if clips else None

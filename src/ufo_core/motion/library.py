@@ -31,6 +31,7 @@ from ufo_core.motion.resample import resample
 from ufo_core.motion.validate import ClipReport, conform, measure
 from ufo_core.motion.velocity import resample_velocities, source_velocities
 from ufo_core.motion.windows import Windows, clip_windows
+from ufo_core.registry import get_registry
 from ufo_core.robot.model import RobotModel
 
 SYNTHETIC_DATASET = "synthetic"
@@ -98,8 +99,6 @@ class MotionLibrary:
     @classmethod
     def from_manifest(cls, manifest: Manifest, base: Path, robot: RobotModel, *, cache: MotionCache | None = None,
                       on_file: Callable[[Path], None] | None = None) -> MotionLibrary:
-        from ufo_core.registry import get_registry
-
         registry = get_registry()
         files = [(entry, path) for entry in manifest.datasets for path in entry.files(base, manifest.source)]
         clips: list[LibraryClip] = []
@@ -145,9 +144,7 @@ class MotionLibrary:
                      sampler: str = "fixed-ratio"):
         """A Sampler over the 10 s windows of `clips` (ids index `windows(clips)`, each window in its clip's
         dataset), so that a clip weighs by its number of windows, as in the reference, whose motions were
-        windows; datasets weigh `weights`, equally when None."""
-        from ufo_core.registry import get_registry
-
+        windows; datasets weigh `weights`, equally when None. `sampler`: a registered sampler's name."""
         names = list(weights) if weights is not None else sorted({c.dataset for c in clips})
         share = [weights[n] for n in names] if weights is not None else [1.0] * len(names)
         window_dataset = [names.index(clips[c].dataset) for c in self.windows(clips).clip]
