@@ -34,6 +34,7 @@ from ufo_core.deploy.prepare import write_deploy_model
 from ufo_core.deploy.robot_model import BUNDLE_KEYS, DeployModel
 from ufo_core.deploy.sim_robot import SimRobot
 from ufo_core.env.config import EnvConfig
+from ufo_core.errors import UnsupportedTaskError
 from ufo_core.eval.trained import TrainedRun
 from ufo_core.export.run import export_run
 from ufo_core.export.writer import ExportError, export_agent, random_inputs
@@ -80,7 +81,9 @@ def train_and_export(tmp_path_factory, algo: str, *extra: str) -> tuple[Path, Pa
                              agent_config=agent_cls.Config, sets=[*SMALL, *PER_ALGO[algo], *extra])
     run = tmp_path_factory.mktemp(algo) / "run"
     Trainer(cfg, run, agent_cls).run()
-    return run, *export_run(run)
+    with pytest.MonkeyPatch.context() as mp:  # export needs the agent and the observation layout, no motions
+        mp.setattr(TrainedRun, "library", property(lambda self: pytest.fail("export built the motion library")))
+        return run, *export_run(run)
 
 
 @pytest.fixture(scope="module")
@@ -349,8 +352,12 @@ def test_broken_or_mixed_up_files_are_refused(runs, tmp_path):
 
 
 def test_an_agent_without_export_is_refused(fb, tmp_path):
-    with pytest.raises(ExportError, match="the 'dummy' agent does not support export: it has no export_modules"):
-        export_agent(SimpleNamespace(name="dummy"), fb.env, tmp_path, source=fb.contract.source)
+    def refuse() -> dict:
+        raise UnsupportedTaskError("it acts without a network")
+
+    with pytest.raises(ExportError, match="the 'dummy' agent does not support export: it acts without a network"):
+        export_agent(SimpleNamespace(name="dummy", export_modules=refuse), fb.env, tmp_path, source=fb.contract.source)
+    assert not any(tmp_path.iterdir())
 
 
 # ---------------------------------------------------------------------------------------------- collider style

@@ -25,6 +25,7 @@ from typing import Any
 import torch
 import yaml
 
+from ufo_core.compose import build_env, resolve_device
 from ufo_core.env.config import EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.errors import ConfigError, UfoError
@@ -105,39 +106,6 @@ def schedule_warnings(cfg: RunConfig, agent_cls: type[Agent], world_size: int = 
     return out
 
 
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
-def load_robot_and_motions(robot_name: str, data: str | None, control_hz: float):
-    """(RobotModel, MotionLibrary): the registered robot and the manifest's motions at the control rate, or the
-    robot's embedded synthetic motions when `data` is None."""
-    from ufo_core.motion.cache import MotionCache
-    from ufo_core.motion.library import MotionLibrary
-    from ufo_core.motion.manifest import Manifest
-    from ufo_core.registry import get_registry
-    from ufo_core.robot.model import RobotModel
-
-    robot = RobotModel.load(get_registry().robot(robot_name))
-    if data is None:
-        return robot, MotionLibrary.synthetic(robot, control_hz)
-    spec, base = Manifest.read(Path(data))
-    if spec.robot not in (robot_name, robot.spec.name):  # its clips are in another robot's joint order
-        raise ConfigError(f"the manifest is for robot '{spec.robot}', and this run trains '{robot_name}': train "
-                          f"with --robot {spec.robot}, or import the data for {robot_name} (`ufo data import "
-                          f"--robot {robot_name}`, or `ufo data retarget` from {spec.robot})", field="robot",
-                          source=data)
-    return robot, MotionLibrary.from_manifest(spec, base, robot, cache=MotionCache())
-
-
-def build_env(cfg: RunConfig, *, seed: int) -> HumanoidEnv:
-    robot, library = load_robot_and_motions(cfg.robot, cfg.data, cfg.env.control_hz)
-    env_cfg = EnvConfig.from_data({**cfg.env.model_dump(), "seed": seed})
-    return HumanoidEnv(robot, env_cfg, library)
-
-
 @dataclass
 class Progress:
     env_steps: int = 0
@@ -164,7 +132,7 @@ class Trainer:
         if t.torch_threads is not None:
             torch.set_num_threads(t.torch_threads)
         torch.manual_seed(seed)
-        self.env = env or build_env(cfg, seed=seed)
+        self.env = env or build_env(cfg.robot, cfg.data, EnvConfig.from_data({**cfg.env.model_dump(), "seed": seed}))
         if dist.group and self.env.device.type == "cuda" and self.env.device != self.device:
             raise DistributedError(f"rank {dist.rank} trains on {self.device} but its worlds run on {self.env.device}")
         self.expert = (ExpertMotions(self.env, seed=seed + 1, device=self.device)
