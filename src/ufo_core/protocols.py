@@ -6,9 +6,10 @@ reported on the plugin's record (`ufo plugins`), not discovered deep in a traini
 data (`ufo_core.robot.spec`); the others are behaviour, so they are protocols here. Each lists every member the
 core uses, no more: a plugin needs nothing else.
 
-This module sits at the bottom of the import graph (it imports no other part of ufo at run time, and for
-annotations only the data it names), so that any layer may depend on it: what an agent gets from the trainer
-is described here as the `Replay` and `ExpertWindows` protocols rather than by the trainer's classes.
+This module sits at the bottom of the import graph (it imports no other part of ufo at run time, only, for
+annotations, the types it names, none of which imports it back), so that any layer may depend on it: what an
+agent gets from the trainer is described here as the `Replay` and `ExpertWindows` protocols rather than by the
+trainer's classes.
 """
 
 from __future__ import annotations
