@@ -18,7 +18,7 @@ from typing import Any
 
 import pluggy
 
-from ufo_core.errors import ConfigError
+from ufo_core.errors import ConfigError, MotionDataError
 from ufo_core.registry import hookspecs
 from ufo_core.registry.conformance import contract_violations
 
@@ -146,8 +146,6 @@ class Registry:
             if any(suffix.endswith(s) for s in source.suffixes):
                 return source
         known = sorted({s for src in self.items["motion_sources"].values() for s in src.suffixes})
-        from ufo_core.errors import MotionDataError
-
         raise MotionDataError(path, f"unknown motion format (suffix); readable suffixes: {known}. "
                                     "Convert the file or install a plugin that reads it.")
 
