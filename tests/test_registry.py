@@ -170,6 +170,17 @@ class HalfAgent:
     def load_state_dict(self, state): ...
 
 
+class Exploding:
+    """A reader whose attributes raise when read."""
+
+    @property
+    def name(self) -> str:
+        raise RuntimeError("boom")
+
+    def __repr__(self) -> str:
+        return "<Exploding>"
+
+
 class NoProbabilities(FixedRatioSampler):
     name = "no-probabilities"
     probabilities = None  # shadowed: present, but not a method
@@ -179,12 +190,13 @@ def test_registration_checks_each_object_against_its_protocol():
     registry, record = Registry(), _record("partial", "ufo-partial")
     built = FixedRatioSampler([0], [1.0], seed=0)
     registry.add(_plugin(ufo_agents=[HalfAgent], ufo_samplers=[NoProbabilities, built],
-                         ufo_motion_sources=[CsvSource(), NpzSource]), record)
+                         ufo_motion_sources=[CsvSource(), NpzSource, Exploding()]), record)
     assert record.registered == {"motion_sources": ["csv"]}  # the one object that fits
     assert record.errors == [
         "agent 'half' refused: it lacks warmup_phases, infer_tracking, infer_goal, infer_reward, export_modules "
         "(the Agent protocol in ufo_core.protocols)",
         f"motion source 'npz' refused: it must be an instance, got {NpzSource!r}",
+        "ufo_motion_sources returned <Exploding>, which could not be checked: RuntimeError: boom",
         "sampler 'no-probabilities' refused: it has probabilities but not as method(s) (the Sampler protocol in "
         "ufo_core.protocols)",
         f"sampler 'fixed-ratio' refused: it must be the class itself (the core builds it), got {built!r}"]

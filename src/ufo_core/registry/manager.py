@@ -95,7 +95,11 @@ class Registry:
                                          f"{traceback.format_exc(limit=-1)}")
                     continue
                 for obj in objects:
-                    self._register(kind, hook_name, obj, record)
+                    try:
+                        self._register(kind, hook_name, obj, record)
+                    except Exception as exc:  # an object whose attributes raise when the check reads them
+                        record.errors.append(f"{hook_name} returned {obj!r}, which could not be checked: "
+                                             f"{type(exc).__name__}: {exc}")
 
     def _register(self, kind: str, hook_name: str, obj: Any, record: PluginRecord) -> None:
         """Index one object a hook returned, or record on `record` why it was refused."""
