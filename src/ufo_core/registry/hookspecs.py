@@ -1,7 +1,8 @@
 """Hook specifications: what a ufo plugin can provide.
 
 A plugin is a module named by an entry point in the `ufo` group; it implements any of these hooks with the
-`ufo_core.registry.hookimpl` marker. Each hook returns a list, so one module can register several things.
+`ufo_core.registry.hookimpl` marker. Each hook returns a list, so one module can register several things;
+each object is checked against its contract when the plugin loads (`ufo_core.registry.conformance`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ hookimpl = pluggy.HookimplMarker(PROJECT)
 
 @hookspec
 def ufo_agents() -> list[type[Agent]]:
-    """Agent classes (each with a unique `name`, e.g. "fb")."""
+    """Agent classes, not instances (each with a unique `name`, e.g. "fb"; the `Agent` protocol)."""
 
 
 @hookspec
@@ -31,9 +32,11 @@ def ufo_robots() -> list[RobotSpec]:
 
 @hookspec
 def ufo_motion_sources() -> list[MotionSource]:
-    """Motion file readers (each with a unique `name` and the file suffixes it reads)."""
+    """Motion file readers, as instances (each with a unique `name` and the file suffixes it reads; the
+    `MotionSource` protocol)."""
 
 
 @hookspec
 def ufo_samplers() -> list[type[Sampler]]:
-    """Sampler classes (each with a unique `name`)."""
+    """Sampler classes, not instances (each with a unique `name`, which `env.sampler` takes; the `Sampler`
+    protocol)."""
