@@ -100,7 +100,8 @@ def _path_within(graph: dict[str, set[str]], component: set[str]) -> list[str]:
 def test_ufo_core_has_no_import_cycle():
     found = cycles(import_graph(SRC, PACKAGE))
     assert not found, "import cycles (break each by moving what both sides need below them):\n" + "\n".join(
-        " -> ".join(c) for c in found)
+        " -> ".join(c) for c in found
+    )
 
 
 def test_a_cycle_is_found_even_through_a_function_level_import(tmp_path: Path):

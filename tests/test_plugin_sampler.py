@@ -59,8 +59,9 @@ def registered(monkeypatch) -> type[LastWindowSampler]:
 
 def test_a_plugin_sampler_draws_every_reset_of_a_training_run(registered, tmp_path: Path):
     # one update round after a 128-step seed phase, without the training-time evaluation (seconds on 2 cores)
-    cfg, agent = small_config(256, "env.sampler=last-window", "train.seed_steps=128", "train.num_updates=1",
-                              "train.eval_every=0")
+    cfg, agent = small_config(
+        256, "env.sampler=last-window", "train.seed_steps=128", "train.num_updates=1", "train.eval_every=0"
+    )
     trainer = Trainer(cfg, tmp_path / "run", agent)
     sampler = trainer.env.sampler
     assert type(sampler) is registered and sampler.priorities.size > 1  # several windows to choose from
@@ -71,4 +72,3 @@ def test_a_plugin_sampler_draws_every_reset_of_a_training_run(registered, tmp_pa
     assert len(sampler.drawn) >= cfg.env.num_envs and set(sampler.drawn) == {last}
     saved = load_part(resolve_checkpoint(tmp_path / "run"), "trainer", "cpu")["env"]["sampler"]
     assert saved["draws"] == len(sampler.drawn)
-

@@ -38,10 +38,13 @@ def load_motions(robot: RobotModel, data: str | None, control_hz: float, *, robo
         return MotionLibrary.synthetic(robot, control_hz)
     spec, base = Manifest.read(Path(data))
     if spec.robot not in (robot_name, robot.spec.name):  # its clips are in another robot's joint order
-        raise ConfigError(f"the manifest is for robot '{spec.robot}', and this run trains '{robot_name}': train "
-                          f"with --robot {spec.robot}, or import the data for {robot_name} (`ufo data import "
-                          f"--robot {robot_name}`, or `ufo data retarget` from {spec.robot})", field="robot",
-                          source=data)
+        raise ConfigError(
+            f"the manifest is for robot '{spec.robot}', and this run trains '{robot_name}': train "
+            f"with --robot {spec.robot}, or import the data for {robot_name} (`ufo data import "
+            f"--robot {robot_name}`, or `ufo data retarget` from {spec.robot})",
+            field="robot",
+            source=data,
+        )
     return MotionLibrary.from_manifest(spec, base, robot, cache=MotionCache())
 
 

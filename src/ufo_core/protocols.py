@@ -102,8 +102,15 @@ class Replay(Protocol):
         """Transitions stored so far."""
         ...
 
-    def sample(self, n: int, *, generator: torch.Generator, next_keys: tuple[str, ...] = (),
-               future_keys: tuple[str, ...] = (), future_mean: float = 10.0) -> dict[str, Any]:
+    def sample(
+        self,
+        n: int,
+        *,
+        generator: torch.Generator,
+        next_keys: tuple[str, ...] = (),
+        future_keys: tuple[str, ...] = (),
+        future_mean: float = 10.0,
+    ) -> dict[str, Any]:
         """n transitions drawn uniformly: "obs/<key>", "action", "aux/<name>", ...; "next/<k>" (the following
         step) for `next_keys`, "future/<k>" (a geometric number of steps later in the episode, mean
         `future_mean`) for `future_keys`, with "future_offset"."""

@@ -17,8 +17,12 @@ from ufo_core.robot.spec import RobotSpec
 
 #: what each registry kind holds: its contract, and whether plugins register classes (built by the core) or
 #: instances; robots are plain data, so their contract is the RobotSpec model itself
-CONTRACTS: dict[str, tuple[type, bool]] = {"agents": (Agent, True), "robots": (RobotSpec, False),
-                                           "motion_sources": (MotionSource, False), "samplers": (Sampler, True)}
+CONTRACTS: dict[str, tuple[type, bool]] = {
+    "agents": (Agent, True),
+    "robots": (RobotSpec, False),
+    "motion_sources": (MotionSource, False),
+    "samplers": (Sampler, True),
+}
 
 
 def _members(protocol: type) -> dict[str, str]:
@@ -57,7 +61,8 @@ def contract_violations(kind: str, obj: Any) -> list[str]:
         problems.append(f"has {', '.join(not_callable)} but not as method(s)")
     if kind == "motion_sources" and not missing:
         suffixes = obj.suffixes
-        if not (isinstance(suffixes, tuple) and suffixes and all(isinstance(s, str) and s.startswith(".")
-                                                                 for s in suffixes)):
+        if not (
+            isinstance(suffixes, tuple) and suffixes and all(isinstance(s, str) and s.startswith(".") for s in suffixes)
+        ):
             problems.append(f"suffixes must be a non-empty tuple of strings such as '.csv', got {suffixes!r}")
     return [f"{p} (the {contract.__name__} protocol in ufo_core.protocols)" for p in problems]

@@ -37,7 +37,7 @@ def unflatten(flat: Tensor, bucket: list[Tensor]) -> None:
     offset = 0
     for t in bucket:
         n = t.numel()
-        t.detach().copy_(flat[offset:offset + n].view_as(t))
+        t.detach().copy_(flat[offset : offset + n].view_as(t))
         offset += n
 
 

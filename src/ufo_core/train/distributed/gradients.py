@@ -53,8 +53,15 @@ class GradientAverager:
     @contextmanager
     def __call__(self, params: Sequence[nn.Parameter]) -> Iterator[None]:
         reduction = _GradientReduction(self.ctx, unique(params)[::-1], self.bucket_elements)
-        hooks = [p.register_post_accumulate_grad_hook(partial(reduction.ready, b, i))
-                 for b, bucket in enumerate(reduction.buckets) for i, p in enumerate(bucket)] if self.overlap else []
+        hooks = (
+            [
+                p.register_post_accumulate_grad_hook(partial(reduction.ready, b, i))
+                for b, bucket in enumerate(reduction.buckets)
+                for i, p in enumerate(bucket)
+            ]
+            if self.overlap
+            else []
+        )
         try:
             yield
         finally:
@@ -73,8 +80,10 @@ class _GradientReduction:
         self.buckets = buckets(params, bucket_elements)
         self.offsets = [list(accumulate((p.numel() for p in bucket), initial=0)) for bucket in self.buckets]
         # each bucket: its gradients, then one presence slot per parameter
-        self.flats = [torch.empty(o[-1] + len(b), dtype=b[0].dtype, device=ctx.device)
-                      for o, b in zip(self.offsets, self.buckets, strict=True)]
+        self.flats = [
+            torch.empty(o[-1] + len(b), dtype=b[0].dtype, device=ctx.device)
+            for o, b in zip(self.offsets, self.buckets, strict=True)
+        ]
         self.packed = [[False] * len(b) for b in self.buckets]
         self.waiting = [len(b) for b in self.buckets]  # gradients each bucket still waits for
         self.launched = 0  # buckets [0, launched) have their all_reduce in flight
@@ -83,16 +92,18 @@ class _GradientReduction:
     def ready(self, b: int, i: int, param: nn.Parameter) -> None:
         """Post-accumulate-grad hook: `param` (bucket b, slot i) has its gradient of this backward."""
         if self.packed[b][i]:
-            raise DistributedError(f"a parameter of shape {tuple(param.shape)} received its gradient twice in one "
-                                   "backward pass (reentrant backward?); data-parallel training reduces each "
-                                   "gradient once, when it is accumulated")
+            raise DistributedError(
+                f"a parameter of shape {tuple(param.shape)} received its gradient twice in one "
+                "backward pass (reentrant backward?); data-parallel training reduces each "
+                "gradient once, when it is accumulated"
+            )
         self._pack(b, i)
         self.waiting[b] -= 1
         while self.launched < len(self.buckets) and self.waiting[self.launched] == 0:
             self._launch()
 
     def _pack(self, b: int, i: int) -> None:
-        param, flat, (start, end) = self.buckets[b][i], self.flats[b], self.offsets[b][i:i + 2]
+        param, flat, (start, end) = self.buckets[b][i], self.flats[b], self.offsets[b][i : i + 2]
         if param.grad is None:
             flat[start:end].zero_()
             flat[self.offsets[b][-1] + i].fill_(0)
@@ -102,7 +113,7 @@ class _GradientReduction:
 
     def _launch(self) -> None:
         b, flat = self.launched, self.flats[self.launched]
-        flat[self.offsets[b][-1]:].fill_(1)  # every gradient present; _pack zeroes the slot of a missing one
+        flat[self.offsets[b][-1] :].fill_(1)  # every gradient present; _pack zeroes the slot of a missing one
         for i, done in enumerate(self.packed[b]):
             if not done:
                 self._pack(b, i)
@@ -115,12 +126,13 @@ class _GradientReduction:
             self._launch()
         n = len(self.buckets)
         for b, (work, since) in enumerate(self.works):
-            with self.ctx.guard(f"gradient all_reduce (bucket {b + 1} of {n}, {self.flats[b].numel():,} elements)",
-                                since=since):
+            with self.ctx.guard(
+                f"gradient all_reduce (bucket {b + 1} of {n}, {self.flats[b].numel():,} elements)", since=since
+            ):
                 work.wait()
             flat = self.flats[b].div_(self.ctx.world_size)
-            grads, present = flat[:self.offsets[b][-1]], flat[self.offsets[b][-1]:]
+            grads, present = flat[: self.offsets[b][-1]], flat[self.offsets[b][-1] :]
             for i, p in enumerate(self.buckets[b]):
                 # A rank without this gradient asks whether any rank had one (a host read, only in that case).
                 if p.grad is not None or bool(present[i] > 0):
-                    p.grad = grads[self.offsets[b][i]:self.offsets[b][i + 1]].view_as(p)
+                    p.grad = grads[self.offsets[b][i] : self.offsets[b][i + 1]].view_as(p)

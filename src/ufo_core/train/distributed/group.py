@@ -128,15 +128,22 @@ class Distributed:
         except RuntimeError as exc:  # DistBackendError and gloo's errors are RuntimeErrors
             waited = time.monotonic() - start
             silent = self._silent_ranks()
-            who = ("" if silent is None else "; every rank saw it fail" if not silent else
-                   f"; rank(s) {', '.join(map(str, silent))} did not report it within {REPORT_GRACE_S:g} s: hung "
-                   "(stopped, deadlocked, stuck in I/O), dead, or far behind")
+            who = (
+                ""
+                if silent is None
+                else "; every rank saw it fail"
+                if not silent
+                else f"; rank(s) {', '.join(map(str, silent))} did not report it within {REPORT_GRACE_S:g} s: hung "
+                "(stopped, deadlocked, stuck in I/O), dead, or far behind"
+            )
             # without the backend's "[path/file.cc:78] " source location, which the CLI's rich markup would
             # take for a closing tag
             cause = _SOURCE_LOCATION.sub("", str(exc)).strip()
-            raise DistributedError(f"rank {self.rank} of {self.world_size}: the {what} did not complete (failed "
-                                   f"after {waited:.1f} s, train.dist_timeout_s={self.timeout_s:g}){who}. "
-                                   f"Backend: {cause}") from exc
+            raise DistributedError(
+                f"rank {self.rank} of {self.world_size}: the {what} did not complete (failed "
+                f"after {waited:.1f} s, train.dist_timeout_s={self.timeout_s:g}){who}. "
+                f"Backend: {cause}"
+            ) from exc
 
     def _silent_ranks(self) -> list[int] | None:
         """The ranks that have not reported a failed collective in the group's store within REPORT_GRACE_S,

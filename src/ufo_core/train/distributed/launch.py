@@ -27,23 +27,27 @@ def join(device: str = "auto", *, timeout_s: float = 1800.0) -> Distributed:
     cuda = device.startswith("cuda") or (device == "auto" and torch.cuda.is_available())
     if cuda:
         if device not in ("auto", "cuda"):
-            raise DistributedError(f"train.device={device} names one GPU, but each rank takes cuda:LOCAL_RANK; "
-                                   "set train.device=auto (or cuda) and choose GPUs with CUDA_VISIBLE_DEVICES")
+            raise DistributedError(
+                f"train.device={device} names one GPU, but each rank takes cuda:LOCAL_RANK; "
+                "set train.device=auto (or cuda) and choose GPUs with CUDA_VISIBLE_DEVICES"
+            )
         visible = torch.cuda.device_count()
         per_host = int(os.environ.get("LOCAL_WORLD_SIZE", local + 1))
         if max(local + 1, per_host) > visible:
             raise DistributedError(
                 f"rank {rank}: {per_host} processes on this host but {visible} GPU(s) visible "
                 f"(CUDA_VISIBLE_DEVICES={os.environ.get('CUDA_VISIBLE_DEVICES', 'unset')}); start at most "
-                f"{visible} per host (--nproc / --nproc-per-node) so that no two ranks share a GPU")
+                f"{visible} per host (--nproc / --nproc-per-node) so that no two ranks share a GPU"
+            )
         torch_device = torch.device("cuda", local)
         torch.cuda.set_device(torch_device)
         os.environ.setdefault("MUJOCO_EGL_DEVICE_ID", str(local))  # offscreen rendering on the rank's GPU
         _pin_warp(torch_device)
     else:
         torch_device = torch.device("cpu")
-    dist.init_process_group("nccl" if cuda else "gloo", timeout=timedelta(seconds=timeout_s),
-                            device_id=torch_device if cuda else None)
+    dist.init_process_group(
+        "nccl" if cuda else "gloo", timeout=timedelta(seconds=timeout_s), device_id=torch_device if cuda else None
+    )
     ctx = Distributed(rank=rank, world_size=world, local_rank=local, device=torch_device, timeout_s=timeout_s)
     optim.set_gradient_reducer(GradientAverager(ctx))
     return ctx
@@ -58,14 +62,30 @@ def launch_local(nproc: int, args: list[str], *, run_dir: Path) -> int:
     from torch.distributed.run import main as torchrun
 
     try:
-        torchrun(["--standalone", "--nnodes", "1", "--nproc-per-node", str(nproc), "--max-restarts", "0",
-                  "--monitor-interval", "1", "-m", "ufo_core", *args])
+        torchrun(
+            [
+                "--standalone",
+                "--nnodes",
+                "1",
+                "--nproc-per-node",
+                str(nproc),
+                "--max-restarts",
+                "0",
+                "--monitor-interval",
+                "1",
+                "-m",
+                "ufo_core",
+                *args,
+            ]
+        )
     except ChildFailedError as exc:
         rank, failure = exc.get_first_failure()
         how = f"signal {failure.signal_name()}" if failure.exitcode < 0 else f"exit code {failure.exitcode}"
-        raise DistributedError(f"rank {rank} of {nproc} failed ({how}; its error is printed above) and every rank "
-                               f"was stopped. The last complete checkpoint is intact: `ufo train --resume "
-                               f"{run_dir} --nproc {nproc}` continues from it") from None
+        raise DistributedError(
+            f"rank {rank} of {nproc} failed ({how}; its error is printed above) and every rank "
+            f"was stopped. The last complete checkpoint is intact: `ufo train --resume "
+            f"{run_dir} --nproc {nproc}` continues from it"
+        ) from None
     return 0
 
 

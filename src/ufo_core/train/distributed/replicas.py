@@ -33,14 +33,18 @@ class Replicas:
         `Optimizers` (its gradients would not be averaged) or optimized parameters outside the modules found
         (they would not be broadcast)."""
         if any(isinstance(v, torch.optim.Optimizer) for v in vars(agent).values()):
-            raise DistributedError(f"{type(agent).__name__} steps a torch optimizer of its own: data-parallel "
-                                   "training averages gradients in ufo_core.nn.Optimizers; use it instead")
+            raise DistributedError(
+                f"{type(agent).__name__} steps a torch optimizer of its own: data-parallel "
+                "training averages gradients in ufo_core.nn.Optimizers; use it instead"
+            )
         known = {id(p) for m in self.modules for p in m.parameters()}
         stray = [p for o in self.optimizers for g in o.param_groups for p in g["params"] if id(p) not in known]
         if stray:
-            raise DistributedError(f"{type(agent).__name__} optimizes {len(stray)} parameter(s) outside the modules "
-                                   "it holds as attributes, which rank 0 could not broadcast: keep every network "
-                                   "in an nn.Module attribute of the agent")
+            raise DistributedError(
+                f"{type(agent).__name__} optimizes {len(stray)} parameter(s) outside the modules "
+                "it holds as attributes, which rank 0 could not broadcast: keep every network "
+                "in an nn.Module attribute of the agent"
+            )
 
     def tensors(self) -> list[Tensor]:
         """Every replicated tensor, in an order that is the same on every rank."""
@@ -85,8 +89,10 @@ class Replicas:
         prints = self.ctx.gather(fingerprint(self.tensors()))
         bad = [r for r, p in enumerate(prints) if not torch.equal(p, prints[0])]
         if bad:
-            raise DistributedError(f"ranks {bad} hold different agent parameters than rank 0 (bitwise fingerprint); "
-                                   "an update ran differently on some rank (e.g. a data-dependent set of gradients)")
+            raise DistributedError(
+                f"ranks {bad} hold different agent parameters than rank 0 (bitwise fingerprint); "
+                "an update ran differently on some rank (e.g. a data-dependent set of gradients)"
+            )
 
 
 def fingerprint(tensors: Sequence[Tensor]) -> Tensor:
