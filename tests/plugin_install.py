@@ -31,7 +31,8 @@ def install_wheel(source: Path, root: Path) -> Path:
 
 
 def installed_here(dist: str) -> bool:
-    """Whether distribution `dist` is installed in this environment (the one `run_ufo` runs)."""
+    """Whether distribution `dist` is installed in this environment (the one `run_ufo` runs); call it while no
+    wheel folder is on sys.path, or it finds the wheel's copy."""
     try:
         md.distribution(dist)
     except md.PackageNotFoundError:

@@ -60,11 +60,12 @@ def robot(site):
     """The installed plugin's robot, found through a registry discovered with the wheel's folder importable,
     compiled and validated; the folder leaves sys.path (and the package sys.modules) afterwards."""
     get_registry()  # the process-wide registry is discovered without the plugin, so no other test sees it
+    here = installed_here(DIST)  # before the wheel's folder is on sys.path, where importlib.metadata finds it too
     with pytest.MonkeyPatch.context() as mp:
         mp.syspath_prepend(str(site))
         try:
             registry = Registry.discover()
-            assert (ROBOT in get_registry().items["robots"]) == installed_here(DIST)
+            assert (ROBOT in get_registry().items["robots"]) == here
             record = next(p for p in registry.plugins if p.distribution == DIST)
             assert record.ok and record.registered == {"robots": [ROBOT]}, record.errors
             yield RobotModel.load(registry.robot(ROBOT))
