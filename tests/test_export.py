@@ -34,6 +34,7 @@ from ufo_core.deploy.prepare import write_deploy_model
 from ufo_core.deploy.robot_model import BUNDLE_KEYS, DeployModel
 from ufo_core.deploy.sim_robot import SimRobot
 from ufo_core.env.config import EnvConfig
+from ufo_core.errors import UnsupportedTaskError
 from ufo_core.eval.trained import TrainedRun
 from ufo_core.export.run import export_run
 from ufo_core.export.writer import ExportError, export_agent, random_inputs
@@ -80,7 +81,9 @@ def train_and_export(tmp_path_factory, algo: str, *extra: str) -> tuple[Path, Pa
                              agent_config=agent_cls.Config, sets=[*SMALL, *PER_ALGO[algo], *extra])
     run = tmp_path_factory.mktemp(algo) / "run"
     Trainer(cfg, run, agent_cls).run()
-    return run, *export_run(run)
+    with pytest.MonkeyPatch.context() as mp:  # export needs the agent and the observation layout, no motions
+        mp.setattr(TrainedRun, "library", property(lambda self: pytest.fail("export built the motion library")))
+        return run, *export_run(run)
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +145,7 @@ def test_files_and_defaults(exported):
 
 
 def test_onnx_matches_the_agent_on_random_inputs(exported):
-    """Policy vs `act` and encoder vs `infer_z("goal")`, batch 7 and 1, inputs spread over the statistics the
+    """Policy vs `act` and encoder vs `infer_goal`, batch 7 and 1, inputs spread over the statistics the
     normalizer learned (and raw standard-normal ones)."""
     export, agent = load_export(exported.out, exported.env.spec), exported.agent
     modules = agent.export_modules()
@@ -159,7 +162,7 @@ def test_onnx_matches_the_agent_on_random_inputs(exported):
             np.testing.assert_allclose(export.act(numpy(inputs), z.numpy()), agent.act(inputs, z).numpy(), atol=ATOL)
             states = dict(zip([p.name for p in export.contract.encoder.inputs],
                               random_inputs(modules["encoder"], batch, generator), strict=True))
-            np.testing.assert_allclose(export.encode(numpy(states)), agent.infer_z("goal", states).numpy(),
+            np.testing.assert_allclose(export.encode(numpy(states)), agent.infer_goal(states).numpy(),
                                        atol=ATOL)
     single = export.act({k: v[0].numpy() for k, v in inputs.items()}, z[0].numpy())
     assert single.shape == (29,)
@@ -183,7 +186,7 @@ def test_an_agent_training_in_bfloat16_exports_float32_networks(exported):
 
 
 def test_exported_policy_drives_the_environment_like_the_agent(exported):
-    """On real observations over 10 steps: the same actions as `act`, the same goal latents as `infer_z`,
+    """On real observations over 10 steps: the same actions as `act`, the same goal latents as `infer_goal`,
     and `contract.joint_targets` equal to the PD targets the environment sends to the simulator."""
     env, agent = exported.env, exported.agent
     export = load_export(exported.out, env.spec, control_hz=env.cfg.control_hz, obs_dims=env.observation_dims)
@@ -191,7 +194,7 @@ def test_exported_policy_drives_the_environment_like_the_agent(exported):
     step = env.backend.step
     env.backend.step = lambda ctrl, substeps: (sent.append(ctrl.clone()), step(ctrl, substeps))[1]
     obs = env.reset()
-    z = agent.infer_z("goal", obs)
+    z = agent.infer_goal(obs)
     np.testing.assert_allclose(export.encode(numpy(obs)), z.numpy(), atol=ATOL)
     for _ in range(10):
         action = agent.act(obs, z)
@@ -349,8 +352,12 @@ def test_broken_or_mixed_up_files_are_refused(runs, tmp_path):
 
 
 def test_an_agent_without_export_is_refused(fb, tmp_path):
-    with pytest.raises(ExportError, match="the 'dummy' agent does not support export: it has no export_modules"):
-        export_agent(SimpleNamespace(name="dummy"), fb.env, tmp_path, source=fb.contract.source)
+    def refuse() -> dict:
+        raise UnsupportedTaskError("it acts without a network")
+
+    with pytest.raises(ExportError, match="the 'dummy' agent does not support export: it acts without a network"):
+        export_agent(SimpleNamespace(name="dummy", export_modules=refuse), fb.env, tmp_path, source=fb.contract.source)
+    assert not any(tmp_path.iterdir())
 
 
 # ---------------------------------------------------------------------------------------------- collider style
@@ -488,6 +495,6 @@ def test_the_deploy_loader_runs_without_torch(exported, tmp_path):
     got = np.load(tmp_path / "out.npz")
     action = agent.act(obs, z).numpy()
     np.testing.assert_allclose(got["action"], action, atol=ATOL)
-    np.testing.assert_allclose(got["z"], agent.infer_z("goal", obs).numpy(), atol=ATOL)
+    np.testing.assert_allclose(got["z"], agent.infer_goal(obs).numpy(), atol=ATOL)
     np.testing.assert_allclose(got["targets"], spec.default_pos + spec.action_scale * spec.action.clip * action,
                                atol=1e-4)

@@ -25,21 +25,18 @@ from typing import Any
 import torch
 import yaml
 
+from ufo_core.compose import build_env, resolve_device
 from ufo_core.env.config import EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.errors import ConfigError, UfoError
 from ufo_core.protocols import Agent, AgentContext
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint, save_checkpoint
 from ufo_core.train.config import RunConfig
-from ufo_core.train.distributed import (
-    Distributed,
-    DistributedError,
-    Replicas,
-    priorities_from_rank0,
-    prune_rank_parts,
-    rank_folder,
-    save_rank_part,
-)
+from ufo_core.train.distributed import DistributedError
+from ufo_core.train.distributed.group import Distributed
+from ufo_core.train.distributed.priorities import priorities_from_rank0
+from ufo_core.train.distributed.rank_parts import prune_rank_parts, rank_folder, save_rank_part
+from ufo_core.train.distributed.replicas import Replicas
 from ufo_core.train.expert import ExpertMotions
 from ufo_core.train.replay import ReplayBuffer
 from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves, read_metrics, write_run_report
@@ -101,47 +98,12 @@ def schedule_warnings(cfg: RunConfig, agent_cls: type[Agent], world_size: int = 
         first = (t.seed_steps // t.update_every + 1) * t.update_every * world_size
         out.append(f"{NO_UPDATE}: {why}, so its checkpoint is the untrained policy; raise --env-steps to at "
                    f"least {first:,} or lower train.seed_steps")
-    phases = getattr(agent_cls, "warmup_phases", None)
-    if phases is not None:
-        agent_cfg = agent_cls.Config.from_data(cfg.agent, source="agent")
-        for name, steps in phases(agent_cfg).items():
-            if steps > per_rank:
-                out.append(f"{name} lasts until replay holds {steps:,} transitions{ranks}, longer than this run's "
-                           f"{per_rank:,}: the policy never gets past it; raise --env-steps or shorten the phase")
+    agent_cfg = agent_cls.Config.from_data(cfg.agent, source="agent")
+    for name, steps in agent_cls.warmup_phases(agent_cfg).items():
+        if steps > per_rank:
+            out.append(f"{name} lasts until replay holds {steps:,} transitions{ranks}, longer than this run's "
+                       f"{per_rank:,}: the policy never gets past it; raise --env-steps or shorten the phase")
     return out
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
-def load_robot_and_motions(robot_name: str, data: str | None, control_hz: float):
-    """(RobotModel, MotionLibrary): the registered robot and the manifest's motions at the control rate, or the
-    robot's embedded synthetic motions when `data` is None."""
-    from ufo_core.motion.cache import MotionCache
-    from ufo_core.motion.library import MotionLibrary
-    from ufo_core.motion.manifest import Manifest
-    from ufo_core.registry import get_registry
-    from ufo_core.robot.model import RobotModel
-
-    robot = RobotModel.load(get_registry().robot(robot_name))
-    if data is None:
-        return robot, MotionLibrary.synthetic(robot, control_hz)
-    spec, base = Manifest.read(Path(data))
-    if spec.robot not in (robot_name, robot.spec.name):  # its clips are in another robot's joint order
-        raise ConfigError(f"the manifest is for robot '{spec.robot}', and this run trains '{robot_name}': train "
-                          f"with --robot {spec.robot}, or import the data for {robot_name} (`ufo data import "
-                          f"--robot {robot_name}`, or `ufo data retarget` from {spec.robot})", field="robot",
-                          source=data)
-    return robot, MotionLibrary.from_manifest(spec, base, robot, cache=MotionCache())
-
-
-def build_env(cfg: RunConfig, *, seed: int) -> HumanoidEnv:
-    robot, library = load_robot_and_motions(cfg.robot, cfg.data, cfg.env.control_hz)
-    env_cfg = EnvConfig.from_data({**cfg.env.model_dump(), "seed": seed})
-    return HumanoidEnv(robot, env_cfg, library)
 
 
 @dataclass
@@ -170,7 +132,7 @@ class Trainer:
         if t.torch_threads is not None:
             torch.set_num_threads(t.torch_threads)
         torch.manual_seed(seed)
-        self.env = env or build_env(cfg, seed=seed)
+        self.env = env or build_env(cfg.robot, cfg.data, EnvConfig.from_data({**cfg.env.model_dump(), "seed": seed}))
         if dist.group and self.env.device.type == "cuda" and self.env.device != self.device:
             raise DistributedError(f"rank {dist.rank} trains on {self.device} but its worlds run on {self.env.device}")
         self.expert = (ExpertMotions(self.env, seed=seed + 1, device=self.device)
