@@ -2,7 +2,22 @@
 
 from __future__ import annotations
 
+import reprlib
 from pathlib import Path
+from typing import Any
+
+_short = reprlib.Repr()
+_short.maxlevel, _short.maxtuple, _short.maxlist, _short.maxdict, _short.maxset = 2, 4, 4, 4, 4
+_short.maxstring, _short.maxother, _short.maxlong = 60, 40, 40
+MAX_MESSAGE_CHARS = 2000
+
+
+def shorten(value: Any, limit: int = 120) -> str:
+    """A bounded rendering of a value taken from a file, for an error message: strings are cut, containers
+    are shown a few levels and items deep. `str()` of a pickled structure can be exponentially long (shared
+    nested tuples), so messages never call it on file content."""
+    text = value if isinstance(value, str) else _short.repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
 class UfoError(Exception):
@@ -32,8 +47,9 @@ class MotionDataError(UfoError):
         if row is not None:
             loc.append(f"row {row}")
         if column is not None:
-            loc.append(f"column {column}")
-        super().__init__(f"{', '.join(loc)}: {message}")
+            loc.append(f"column {shorten(column, 80)}")
+        # a message quotes names from the file: one line of a terminal, however many the file holds
+        super().__init__(shorten(f"{', '.join(loc)}: {message}", MAX_MESSAGE_CHARS))
 
 
 class FormatVersionError(UfoError):

@@ -9,13 +9,14 @@ retargeted data often grazes limits and the simulator clamps anyway.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ufo_core import rotations
-from ufo_core.errors import MotionDataError
+from ufo_core.errors import MotionDataError, shorten
 from ufo_core.motion.clip import MotionClip, RawMotion, RobotJoints
 
 if TYPE_CHECKING:  # the model compiles MuJoCo; deploy uses the checks that need none
@@ -114,15 +115,17 @@ def _reorder_joints(raw: RawMotion, robot: RobotJoints) -> np.ndarray:
     mapped = [robot.canonical_joint_name(n) for n in raw.joint_names]
     unknown = [n for n, m in zip(raw.joint_names, mapped, strict=True) if m is None]
     if unknown:
-        raise MotionDataError(raw.path, f"joints {unknown} are not joints of robot '{robot.name}' (add "
-                                        "joint_aliases to the spec, or pick the right robot)", column=unknown[0])
-    dup = sorted({m for m in mapped if mapped.count(m) > 1})
+        raise MotionDataError(raw.path, f"joints {shorten(unknown, 300)} are not joints of robot '{robot.name}' "
+                                        "(add joint_aliases to the spec, or pick the right robot)",
+                              column=shorten(unknown[0], 60))
+    dup = sorted(m for m, n in Counter(mapped).items() if n > 1)  # counted: linear in the file's columns
     if dup:
         raise MotionDataError(raw.path, f"several columns map to the same joint(s) {dup}")
-    missing = [j for j in robot.joint_names if j not in mapped]
+    column_of = {m: i for i, m in enumerate(mapped)}
+    missing = [j for j in robot.joint_names if j not in column_of]
     if missing:
         raise MotionDataError(raw.path, f"lacks joints {missing} of robot '{robot.name}'")
-    return raw.joint_pos[:, [mapped.index(j) for j in robot.joint_names]].copy()
+    return raw.joint_pos[:, [column_of[j] for j in robot.joint_names]].copy()
 
 
 def frame_rate(raw: RawMotion) -> float:

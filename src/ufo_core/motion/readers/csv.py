@@ -8,13 +8,21 @@ joints in the robot's control order. Files with a header name their columns: `ro
 from __future__ import annotations
 
 import re
+from collections import Counter
 from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
 
-from ufo_core.errors import MotionDataError
+from ufo_core.errors import MotionDataError, shorten
 from ufo_core.motion.clip import RawMotion, RobotJoints
+from ufo_core.motion.readers.limits import (
+    MAX_CSV_LINE_CHARS,
+    MAX_FRAMES,
+    MAX_VALUES_PER_FRAME,
+    ArrayBudget,
+    regular_file_size,
+)
 
 ROOT_POS = ["root_pos_x", "root_pos_y", "root_pos_z"]
 ROOT_QUAT_WXYZ = ["root_quat_w", "root_quat_x", "root_quat_y", "root_quat_z"]
@@ -26,11 +34,7 @@ class CsvSource:
     suffixes: ClassVar[tuple[str, ...]] = (".csv",)
 
     def read(self, path: Path, robot: RobotJoints, *, fps: float | None = None) -> list[RawMotion]:
-        try:
-            text = path.read_text()
-        except UnicodeDecodeError:
-            raise MotionDataError(path, "not a text file (is it really a CSV?)") from None
-        lines = text.splitlines()
+        lines = _lines(path)
         first = next((i for i, line in enumerate(lines) if line.strip()), None)
         if first is None:
             raise MotionDataError(path, "file is empty")
@@ -54,6 +58,32 @@ class CsvSource:
         )]
 
 
+def _lines(path: Path) -> list[str]:
+    """The file's lines, streamed: a line longer than `MAX_CSV_LINE_CHARS`, or with more columns or more rows
+    than the readers' limits allow, is refused as soon as it is met, before the rest is read."""
+    regular_file_size(path)
+    lines: list[str] = []
+    rows = 0
+    try:
+        with path.open(encoding="utf-8") as fh:
+            while line := fh.readline(MAX_CSV_LINE_CHARS + 1):
+                line = line.rstrip("\r\n")
+                if len(line) > MAX_CSV_LINE_CHARS:
+                    raise MotionDataError(path, f"line is longer than {MAX_CSV_LINE_CHARS:,} characters: not a "
+                                                "motion CSV", row=len(lines) + 1)
+                if line.count(",") >= MAX_VALUES_PER_FRAME:
+                    raise MotionDataError(path, f"has more than {MAX_VALUES_PER_FRAME} columns: not a motion CSV",
+                                          row=len(lines) + 1)
+                rows += bool(line.strip())
+                if rows > MAX_FRAMES + 1:  # the header
+                    raise MotionDataError(path, f"has more than {MAX_FRAMES:,} rows; split the clip",
+                                          row=len(lines) + 1)
+                lines.append(line)
+    except UnicodeDecodeError:
+        raise MotionDataError(path, "not a text file (is it really a CSV?)") from None
+    return lines
+
+
 def _header(line: str) -> list[str] | None:
     """The first line is a header when none of its cells is a number (a data row with one bad cell is data,
     so its error names that cell)."""
@@ -72,6 +102,7 @@ def _parse(path: Path, lines: list[str], start: int) -> tuple[np.ndarray, np.nda
     numbers = np.array([i + 1 for i in range(start, len(lines)) if lines[i].strip()], dtype=int)
     if numbers.size == 0:
         raise MotionDataError(path, "no data rows")
+    ArrayBudget().check(path, (numbers.size, lines[numbers[0] - 1].count(",") + 1), 8, "the table")
     try:
         table = np.loadtxt([lines[i - 1] for i in numbers], delimiter=",", dtype=np.float64, ndmin=2)
     except ValueError:
@@ -95,7 +126,8 @@ def _diagnose(path: Path, lines: list[str], start: int) -> None:
             try:
                 float(cell)
             except ValueError:
-                raise MotionDataError(path, f"'{cell.strip()}' is not a number", row=i + 1, column=j + 1) from None
+                raise MotionDataError(path, f"'{shorten(cell.strip(), 40)}' is not a number", row=i + 1,
+                                      column=j + 1) from None
     raise MotionDataError(path, "could not be parsed as a numeric CSV")
 
 
@@ -118,9 +150,9 @@ def _positional_layout(path: Path, table: np.ndarray, robot: RobotJoints) -> dic
 
 def _named_layout(path: Path, header: list[str], robot: RobotJoints) -> dict:
     index = {name: i for i, name in enumerate(header)}
-    if len(index) != len(header):
-        dup = sorted({h for h in header if header.count(h) > 1})
-        raise MotionDataError(path, f"duplicate column names {dup}", row=1)
+    if len(index) != len(header):  # counted, not header.count per name: 20 k names must not take seconds
+        dup = sorted(h for h, n in Counter(header).items() if n > 1)
+        raise MotionDataError(path, f"duplicate column names {shorten(dup)} ({len(dup)} names)", row=1)
     missing = [c for c in ROOT_POS + ROOT_QUAT_WXYZ if c not in index]
     if missing:
         raise MotionDataError(path, f"header lacks columns {missing} (expected root_pos_x/y/z and "

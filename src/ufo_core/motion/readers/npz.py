@@ -16,8 +16,14 @@ from typing import ClassVar
 import numpy as np
 
 from ufo_core import rotations
-from ufo_core.errors import MotionDataError
+from ufo_core.errors import MotionDataError, shorten
 from ufo_core.motion.clip import RawMotion, RobotJoints
+from ufo_core.motion.readers.limits import (
+    INFLATION_FLOOR,
+    MAX_INFLATION,
+    ArrayBudget,
+    regular_file_size,
+)
 
 LAYOUTS = ("expected root_pos (T, 3) + root_quat or root_rot (T, 4, x y z w) + dof_pos (T, n), optionally "
            "joint_names and fps or time (RobotState), or fps + joint_pos (T, n) + body_pos_w (T, B, 3) + "
@@ -39,8 +45,8 @@ class NpzSource:
             root_quat = rotations.xyzw_to_wxyz(_get(path, arrays, key, ndim=2, layout="RobotState"))
             joint_pos = _get(path, arrays, "dof_pos", ndim=2, layout="RobotState")
         else:
-            raise MotionDataError(path, f"unknown NPZ layout (keys {sorted(arrays)}); {LAYOUTS}")
-        names = [str(n) for n in arrays["joint_names"].reshape(-1)] if "joint_names" in arrays else None
+            raise MotionDataError(path, f"unknown NPZ layout (keys {shorten(sorted(arrays))}); {LAYOUTS}")
+        names = [shorten(str(n)) for n in arrays["joint_names"].reshape(-1)] if "joint_names" in arrays else None
         file_fps = _fps(path, arrays["fps"]) if "fps" in arrays else None
         time = _get(path, arrays, "time", ndim=1, layout="RobotState") if "time" in arrays else None
         # the file's own rate and the caller's are kept apart: validation decides which holds (the file's)
@@ -49,22 +55,51 @@ class NpzSource:
 
 
 def _load(path: Path) -> dict[str, np.ndarray]:
+    """Every array of the archive, each read only after its header's shape and dtype, and its member's
+    inflation, fit the readers' memory budget (`limits`): an NPZ header can declare any shape, and a few MB
+    of zip can inflate to gigabytes."""
+    regular_file_size(path)
+    budget = ArrayBudget()
+    arrays: dict[str, np.ndarray] = {}
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            return {k: npz[k] for k in npz.files}
-    except ValueError as exc:
-        if "allow_pickle" in str(exc):
-            raise MotionDataError(path, "contains pickled objects, which ufo does not load from NPZ files") from None
-        raise MotionDataError(path, f"corrupt NPZ: {exc}") from None
-    except (zipfile.BadZipFile, EOFError, OSError) as exc:
-        raise MotionDataError(path, f"truncated or corrupt NPZ ({type(exc).__name__}: {exc}); re-export or "
-                                    "re-download the file") from None
+        with zipfile.ZipFile(path) as archive:
+            members = archive.infolist()
+            for member in members:  # every member's declared size first: nothing is read before all fit
+                what = f"array '{shorten(member.filename.removesuffix('.npy'), 60)}'"
+                inflated, packed = member.file_size, max(member.compress_size, 1)
+                if inflated > INFLATION_FLOOR and inflated > MAX_INFLATION * packed:
+                    raise MotionDataError(path, f"{what} inflates {member.compress_size:,} bytes to "
+                                                f"{member.file_size:,} (more than {MAX_INFLATION}x): a zip bomb, "
+                                                "not motion data")
+                with archive.open(member) as fh:
+                    shape, dtype = _header(path, fh, what)
+                budget.check(path, shape, dtype.itemsize, what)
+            for member in members:
+                with archive.open(member) as fh:
+                    arrays[member.filename.removesuffix(".npy")] = np.lib.format.read_array(fh, allow_pickle=False)
+    except (zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
+        raise MotionDataError(path, f"not an NPZ archive ({shorten(str(exc))}); re-export or re-download the "
+                                    "file") from None
+    except (ValueError, EOFError, OSError, NotImplementedError, RuntimeError) as exc:
+        raise MotionDataError(path, f"truncated or corrupt NPZ ({type(exc).__name__}: {shorten(str(exc))}); "
+                                    "re-export or re-download the file") from None
+    return arrays
+
+
+def _header(path: Path, fh, what: str) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) from an .npy member's header, refusing object arrays (they hold pickles)."""
+    version = np.lib.format.read_magic(fh)
+    read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, _, dtype = read(fh)
+    if dtype.hasobject:
+        raise MotionDataError(path, f"{what} contains pickled objects, which ufo does not load from NPZ files")
+    return shape, dtype
 
 
 def _get(path: Path, arrays: dict[str, np.ndarray], key: str, *, ndim: int, layout: str) -> np.ndarray:
     if key not in arrays:
-        raise MotionDataError(path, f"key '{key}' missing (keys {sorted(arrays)}); the {layout} layout needs it: "
-                                    f"{LAYOUTS}", column=key)
+        raise MotionDataError(path, f"key '{key}' missing (keys {shorten(sorted(arrays))}); the {layout} layout "
+                                    f"needs it: {LAYOUTS}", column=key)
     value = arrays[key]
     if value.ndim != ndim or not np.issubdtype(value.dtype, np.number):
         raise MotionDataError(path, f"key '{key}' has shape {value.shape} and dtype {value.dtype}; expected a "
