@@ -200,7 +200,7 @@ def test_random_bytes_npz_is_not_called_a_pickle(tmp_path: Path) -> None:
 
     path = tmp_path / "noise.npz"
     path.write_bytes(np.random.default_rng(0).bytes(4096))
-    with pytest.raises(MotionDataError, match="not an NPZ archive") as err:
+    with pytest.raises(MotionDataError, match="not a zip archive") as err:
         NpzSource().read(path, _robot_joints())
     assert "pickle" not in str(err.value) and str(path) in str(err.value)
 
@@ -250,3 +250,105 @@ def _files_or_error(folder: Path) -> list[Path] | None:
         assert "outside" in str(exc) and "secret" not in str(exc)
         return None
 
+
+
+# ------------------------------------------------------------------ the motion cache
+
+
+def _standing_csv(path: Path, robot, frames: int = 40) -> Path:
+    """A headerless G1 clip (root xyz, quaternion xyzw, joints) standing still at the robot's height."""
+    row = [0.0, 0.0, robot.spec.standing_height, 0.0, 0.0, 0.0, 1.0] + [0.0] * robot.spec.num_joints
+    np.savetxt(path, np.tile(row, (frames, 1)), delimiter=",")
+    return path
+
+
+def test_damaged_cache_entry_is_named_deleted_and_rebuilt(tmp_path: Path, robot) -> None:
+    """64 KiB of flipped bytes, or a truncated entry, used to fail every later import with BadZipFile."""
+    from ufo_core.motion.cache import DamagedCacheEntry, MotionCache
+    from ufo_core.motion.library import import_file
+    from ufo_core.motion.readers import CsvSource
+
+    clip = _standing_csv(tmp_path / "stand.csv", robot, frames=400)
+    cache = MotionCache(tmp_path / "cache")
+
+    def imported():
+        return import_file(clip, robot, source=CsvSource(), fps=30.0, control_hz=50.0, cache=cache)
+
+    _, key, cold = imported()
+    entry = cache.path(key)
+    good = entry.read_bytes()
+    for damage in ("flip", "truncate"):
+        data = bytearray(good)
+        if damage == "flip":
+            middle = len(data) // 2
+            data[middle:middle + 65536] = bytes(b ^ 0xFF for b in data[middle:middle + 65536])
+        else:
+            del data[len(data) // 3:]
+        entry.write_bytes(bytes(data))
+        with pytest.warns(DamagedCacheEntry, match=str(entry)):
+            _, _, again = imported()
+        assert entry.read_bytes() == good  # rebuilt, byte for byte
+        np.testing.assert_array_equal(again[0].clip.joint_pos, cold[0].clip.joint_pos)
+        assert cache.load(key, clip) is not None
+
+
+def test_damage_the_zip_format_cannot_see_is_caught_by_the_hash(tmp_path: Path, robot) -> None:
+    """Arrays are stored uncompressed: a changed number inside one keeps the zip readable (its CRC is only
+    checked by some readers), so the entry's own SHA-256 is what refuses it."""
+    from ufo_core.motion.cache import DamagedCacheEntry, MotionCache
+
+    cache = MotionCache(tmp_path / "cache")
+    from ufo_core.motion.library import import_file
+    from ufo_core.motion.readers import CsvSource
+
+    clip = _standing_csv(tmp_path / "stand.csv", robot)
+    _, key, _ = import_file(clip, robot, source=CsvSource(), fps=30.0, control_hz=50.0, cache=cache)
+    entry = cache.path(key)
+    with np.load(entry) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    arrays["0/joint_pos"] = arrays["0/joint_pos"] + 0.5  # a plausible but wrong pose, header unchanged
+    with entry.open("wb") as fh:
+        np.savez(fh, **arrays)
+    with pytest.warns(DamagedCacheEntry, match="does not match its SHA-256"):
+        assert cache.load(key, clip) is None
+    assert not entry.exists()
+
+
+# ------------------------------------------------------------------ manifests
+
+
+def _manifest(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "manifest.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_manifest_with_a_duplicate_key_is_refused_naming_both_lines(tmp_path: Path) -> None:
+    from ufo_core.errors import ConfigError
+    from ufo_core.motion.manifest import Manifest
+
+    path = _manifest(tmp_path, "robot: g1\ndatasets:\n  - {name: a, paths: [a]}\ndatasets:\n"
+                               "  - {name: b, paths: [b]}\n")
+    with pytest.raises(ConfigError, match=r"key 'datasets' appears twice \(lines 2 and 4\)") as err:
+        Manifest.read(path)
+    assert str(path) in str(err.value)
+    path = _manifest(tmp_path, "robot: g1\ndatasets:\n  - {name: a, paths: [a], weight: 1, weight: 2}\n")
+    with pytest.raises(ConfigError, match="key 'weight' appears twice"):
+        Manifest.read(path)
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("control_hz", ".inf"), ("control_hz", "1e6"), ("control_hz", ".nan"), ("control_hz", "1e-300"),
+    ("weight", "1e308"), ("weight", ".inf"), ("fps", ".nan"), ("fps", "1e9"),
+])
+def test_manifest_numbers_out_of_bounds_are_refused(tmp_path: Path, field: str, value: str) -> None:
+    """`control_hz: .inf` or `1e6` ended in OverflowError / MemoryError tracebacks at import."""
+    from ufo_core.errors import ConfigError
+    from ufo_core.motion.manifest import Manifest
+
+    top = f"control_hz: {value}\n" if field == "control_hz" else ""
+    entry = f", {field}: {value}" if field != "control_hz" else ""
+    path = _manifest(tmp_path, f"robot: g1\n{top}datasets:\n  - {{name: a, paths: [a]{entry}}}\n")
+    with pytest.raises(ConfigError) as err:
+        Manifest.read(path)
+    assert str(path) in str(err.value) and field in str(err.value)

@@ -201,7 +201,7 @@ def _rewrite_header(entry: Path, **changes) -> None:
 
 @pytest.mark.parametrize(("changes", "words"), [
     ({"format_version": 99, "ufo_version": "9.9.9"},
-     ["format version 99", "9.9.9", "reads version 2", "Rebuild"]),
+     ["format version 99", "9.9.9", "reads version 3", "Rebuild"]),
     ({"format": "manifest"}, ["expected a ufo 'motion-cache' file", "manifest"]),
 ])
 def test_cache_entry_of_another_version_is_refused(tmp_path, robot, changes, words):
@@ -228,8 +228,8 @@ def test_cache_entry_layout_and_dtypes(tmp_path, robot):
     assert entry.parent.name == key[:2] and entry.name == f"{key}.npz"
     with np.load(entry, allow_pickle=False) as npz:
         header = json.loads(bytes(npz["header"]).decode())
-        # 2: the velocities (from the source rate, body ones smoothed) are stored with the clip
-        assert header["format"] == "motion-cache" and header["format_version"] == 2
+        # 2: the velocities (from the source rate, body ones smoothed) are stored with the clip; 3: its SHA-256
+        assert header["format"] == "motion-cache" and header["format_version"] == 3
         for k in ("root_lin", "root_ang", "joint"):
             assert npz[f"0/vel_{k}"].dtype == np.float64, k
         for k in ("body_lin", "body_ang"):

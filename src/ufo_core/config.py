@@ -13,6 +13,7 @@ from typing import Any, TypeVar
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
+from ufo_core import strict_yaml
 from ufo_core.atomic import atomic_output
 from ufo_core.errors import ConfigError
 
@@ -40,7 +41,7 @@ class StrictModel(BaseModel):
         except OSError as exc:
             raise ConfigError(f"cannot read file: {exc.strerror}", source=path) from None
         try:
-            data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+            data = json.loads(text) if path.suffix == ".json" else strict_yaml.load(text, path)
         except (yaml.YAMLError, json.JSONDecodeError) as exc:
             raise ConfigError(f"not valid YAML/JSON: {exc}", source=path) from None
         return cls.from_data(data, source=path)

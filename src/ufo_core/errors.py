@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import reprlib
 from pathlib import Path
 from typing import Any
@@ -10,6 +11,8 @@ _short = reprlib.Repr()
 _short.maxlevel, _short.maxtuple, _short.maxlist, _short.maxdict, _short.maxset = 2, 4, 4, 4, 4
 _short.maxstring, _short.maxother, _short.maxlong = 60, 40, 40
 MAX_MESSAGE_CHARS = 2000
+#: OSError numbers of a disk that is full or a file over its size limit: the user frees space, ufo is not at fault.
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
 def shorten(value: Any, limit: int = 120) -> str:

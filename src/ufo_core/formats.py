@@ -13,7 +13,7 @@ from ufo_core.errors import FormatVersionError
 
 #: Current version of each file kind. Bump when the layout changes incompatibly.
 FORMAT_VERSIONS: dict[str, int] = {
-    "motion-cache": 2,  # 2: velocities differentiated at the source rate and smoothed, stored
+    "motion-cache": 3,  # 2: velocities differentiated at the source rate and smoothed, stored; 3: its SHA-256
     "manifest": 1,
     "robot-spec": 1,
     "report": 1,

@@ -14,11 +14,14 @@ from typing import Any, Literal
 import yaml
 from pydantic import Field, PrivateAttr, model_validator
 
-from ufo_core import formats
+from ufo_core import formats, strict_yaml
 from ufo_core.config import StrictModel, atomic_write_text
 from ufo_core.errors import ConfigError
 from ufo_core.motion.files import motion_files_in, motion_suffixes
 from ufo_core.motion.validate import MAX_FPS, MIN_FPS
+
+#: Mixture weights are relative; the cap keeps their sum finite (1e308 + 1e308 is inf, and inf / inf NaN).
+MAX_WEIGHT = 1e6
 
 
 class DatasetEntry(StrictModel):
@@ -32,8 +35,8 @@ class DatasetEntry(StrictModel):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
     paths: list[str] = Field(min_length=1)
     format: str = "auto"
-    fps: float | None = Field(default=None, ge=MIN_FPS, le=MAX_FPS)
-    weight: float = Field(default=1.0, ge=0, allow_inf_nan=False)
+    fps: float | None = Field(default=None, ge=MIN_FPS, le=MAX_FPS, allow_inf_nan=False)
+    weight: float = Field(default=1.0, ge=0, le=MAX_WEIGHT, allow_inf_nan=False)
     split: Literal["train", "test"] = "train"
     test_clips: list[str] = []
 
@@ -79,11 +82,11 @@ class ClipRecord(StrictModel):
     file: str
     sha256: str
     cache_key: str
-    frames: int
-    seconds: float
+    frames: int = Field(ge=0)
+    seconds: float = Field(ge=0, allow_inf_nan=False)
     split: Literal["train", "test"]
-    limit_violation_pct: float
-    lowest_foot_z_median: float
+    limit_violation_pct: float = Field(ge=0, le=100, allow_inf_nan=False)
+    lowest_foot_z_median: float = Field(allow_inf_nan=False)
 
 
 class Manifest(StrictModel):
@@ -94,7 +97,8 @@ class Manifest(StrictModel):
     format_version: int = formats.FORMAT_VERSIONS["manifest"]
     ufo_version: str = ""
     robot: str
-    control_hz: float = Field(default=50.0, gt=0)
+    # a rate the motion checks accept: `.inf` or 1e6 used to end in OverflowError / MemoryError when resampling
+    control_hz: float = Field(default=50.0, ge=MIN_FPS, le=MAX_FPS, allow_inf_nan=False)
     datasets: list[DatasetEntry] = Field(min_length=1)
     clips: list[ClipRecord] = []
     _source: Path | None = PrivateAttr(default=None)
@@ -130,8 +134,8 @@ class Manifest(StrictModel):
         """Load and version-check; returns the manifest and the folder its paths are relative to."""
         path = Path(path)
         try:
-            data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
+            data = strict_yaml.load(path.read_text(), path)
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
             raise ConfigError(f"cannot read manifest: {exc}", source=path) from None
         if not isinstance(data, dict):
             raise ConfigError("a manifest is a YAML mapping", source=path)

@@ -14,6 +14,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import Field, model_validator
 
+from ufo_core import strict_yaml
 from ufo_core.config import StrictModel
 from ufo_core.env.config import EnvConfig
 from ufo_core.errors import ConfigError
@@ -143,7 +144,7 @@ def parse_override(text: str) -> dict[str, Any]:
 
 def load_config_file(path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = strict_yaml.load(path.read_text(), path)
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"cannot read config: {exc}", source=path) from None
     if not isinstance(data, dict):

@@ -78,8 +78,8 @@ def _load(path: Path) -> dict[str, np.ndarray]:
                 with archive.open(member) as fh:
                     arrays[member.filename.removesuffix(".npy")] = np.lib.format.read_array(fh, allow_pickle=False)
     except (zipfile.BadZipFile, zipfile.LargeZipFile) as exc:
-        raise MotionDataError(path, f"not an NPZ archive ({shorten(str(exc))}); re-export or re-download the "
-                                    "file") from None
+        raise MotionDataError(path, f"truncated or corrupt NPZ: not a zip archive ({shorten(str(exc))}); "
+                                    "re-export or re-download the file") from None
     except (ValueError, EOFError, OSError, NotImplementedError, RuntimeError) as exc:
         raise MotionDataError(path, f"truncated or corrupt NPZ ({type(exc).__name__}: {shorten(str(exc))}); "
                                     "re-export or re-download the file") from None
