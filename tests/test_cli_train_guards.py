@@ -92,7 +92,7 @@ def test_a_config_file_names_the_algorithm_unless_a_flag_does(tmp_path: Path):
 
 
 @pytest.mark.parametrize("damage", ["truncate agent.safetensors", "truncate trainer.json",
-                                    "delete replay.safetensors"])
+                                    "delete replay.safetensors", "flip agent.safetensors"])
 def test_a_damaged_checkpoint_is_named_with_what_else_the_run_keeps(run: Path, tmp_path: Path, damage: str):
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
@@ -100,6 +100,10 @@ def test_a_damaged_checkpoint_is_named_with_what_else_the_run_keeps(run: Path, t
     target = copy / "checkpoints" / "step_000000000512" / name
     if action == "truncate":
         target.write_bytes(target.read_bytes()[:40])
+    elif action == "flip":  # still a readable safetensors file: only its SHA-256 in checkpoint.json tells
+        data = bytearray(target.read_bytes())
+        data[-4096:] = bytes(b ^ 0xFF for b in data[-4096:])
+        target.write_bytes(bytes(data))
     else:
         target.unlink()
     part = name.split(".")[0]

@@ -352,3 +352,85 @@ def test_manifest_numbers_out_of_bounds_are_refused(tmp_path: Path, field: str, 
     with pytest.raises(ConfigError) as err:
         Manifest.read(path)
     assert str(path) in str(err.value) and field in str(err.value)
+
+
+# ------------------------------------------------------------------ checkpoints
+
+
+def _save(run: Path, step: int) -> Path:
+    """A checkpoint with real tensors through the trainer's own writer (an agent with Adam-like moments)."""
+    import torch
+
+    from ufo_core.train.checkpoint import save_checkpoint
+
+    g = torch.Generator().manual_seed(step)
+    agent = {"w": torch.randn(256, 256, generator=g), "adam": {"exp_avg_sq": torch.rand(256, 256, generator=g)}}
+    return save_checkpoint(run, step, {"agent": agent, "trainer": {"env_steps": step}}, "algo: fb\n", keep=3)
+
+
+def _flip(path: Path, n: int = 65536) -> None:
+    data = bytearray(path.read_bytes())
+    start = len(data) - n - 8
+    data[start:start + n] = bytes(b ^ 0xFF for b in data[start:start + n])
+    path.write_bytes(bytes(data))
+
+
+def test_checkpoint_with_flipped_tensor_bytes_is_refused_naming_the_previous_good_one(tmp_path: Path) -> None:
+    """64 KiB of flipped bytes in the tensors used to resume without a word (Adam moments up to 4e6): the
+    file is still a valid safetensors file, only its SHA-256 tells."""
+    from ufo_core.train.checkpoint import CheckpointError, load_part, resolve_checkpoint
+
+    run = tmp_path / "run"
+    first, second = _save(run, 100), _save(run, 200)
+    assert resolve_checkpoint(run) == second
+    good = load_part(second, "agent", "cpu")
+    _flip(second / "agent.safetensors")
+    with pytest.raises(CheckpointError) as err:
+        load_part(resolve_checkpoint(run), "agent", "cpu")
+    message = str(err.value)
+    assert "its agent part (agent.safetensors) does not match the SHA-256" in message and str(second) in message
+    assert f"previous good checkpoint is {first}" in message and "--resume" in message
+    assert load_part(second, "trainer", "cpu") == {"env_steps": 200}  # the other part is intact and loads
+    assert load_part(first, "agent", "cpu")["w"].shape == good["w"].shape
+    _flip(first / "agent.safetensors")
+    with pytest.raises(CheckpointError, match=r"other checkpoints \(step_000000000100\) are damaged too"):
+        load_part(second, "agent", "cpu")
+
+
+def test_checkpoint_config_changed_by_hand_is_refused_before_loading(tmp_path: Path) -> None:
+    from ufo_core.train.checkpoint import CheckpointError, resolve_checkpoint
+
+    run = tmp_path / "run"
+    final = _save(run, 100)
+    (final / "config.yaml").write_text("algo: tech\n")
+    with pytest.raises(CheckpointError, match=r"its config \(config\.yaml\) does not match") as err:
+        resolve_checkpoint(run)
+    assert "no other good checkpoint" in str(err.value)
+    with pytest.raises(CheckpointError, match=r"its config \(config\.yaml\) does not match"):
+        resolve_checkpoint(final)
+
+
+def test_full_disk_while_saving_a_checkpoint_keeps_the_last_one(tmp_path: Path) -> None:
+    """A real write failure: the child's file-size limit (RLIMIT_FSIZE) fails the write with EFBIG, as a full
+    disk fails it with ENOSPC; the error is one line, and `latest` still names the complete checkpoint."""
+    run = tmp_path / "run"
+    _save(run, 100)
+    child = f"""
+import resource, signal, sys
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+import torch
+from pathlib import Path
+from ufo_core.train.checkpoint import CheckpointError, save_checkpoint
+resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
+try:
+    save_checkpoint(Path({str(run)!r}), 200, {{"agent": {{"w": torch.zeros(1024, 1024)}}}}, "algo: fb\\n", keep=3)
+except CheckpointError as exc:
+    print("REFUSED:", exc)
+"""
+    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.startswith("REFUSED: no space to write checkpoint step_000000000200"), done.stdout
+    assert "step_000000000100 is intact" in done.stdout and "--resume" in done.stdout
+    assert (run / "checkpoints" / "latest").read_text().strip() == "step_000000000100"
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["latest", "step_000000000100"]

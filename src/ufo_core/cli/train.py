@@ -24,7 +24,11 @@ def train(
     env_steps: int = typer.Option(None, "--env-steps", help="Transitions to collect in total (with --resume: "
                                                            "the new total)."),
     seed: int = typer.Option(None, "--seed"),
-    out: Path = typer.Option(None, "--out", help="Run folder (default: runs/<algo>-<robot>-<time>)."),
+    out: Path = typer.Option(None, "--out", help="Run folder (default: runs/<algo>-<robot>-<time>); new or empty, "
+                                                 "unless --force."),
+    force: bool = typer.Option(False, "--force", help="Write the run into a non-empty --out that is not a run, "
+                                                      "beside its files (never over one: a folder holding a name "
+                                                      "the run writes is still refused)."),
     resume: Path = typer.Option(None, "--resume", help="Continue the run in this folder from its latest checkpoint."),
     config: Path = typer.Option(None, "--config", help="Run config YAML/JSON (e.g. a run's config.yaml)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config value: key.path=value (repeatable; with "
@@ -49,7 +53,8 @@ def train(
 
     if resume is not None:
         fixed = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,
-                 "--num-envs": num_envs, "--seed": seed, "--config": config, "--out": out}
+                 "--num-envs": num_envs, "--seed": seed, "--config": config, "--out": out,
+                 "--force": force or None}
         given = [k for k, v in fixed.items() if v is not None]
         resumable = [f"train.{k}" for k in RESUMABLE_TRAIN_KEYS]
         given += [f"--set {s}" for s in set_ if s.split("=", 1)[0].strip() not in resumable]
@@ -64,7 +69,7 @@ def train(
         preset = preset or named.get("preset") or ("paper" if torch.cuda.is_available() else "tiny")
         out = out or Path("runs") / f"{algo}-{robot}-{time.strftime('%Y%m%d-%H%M%S')}"
         if "RANK" not in os.environ:  # ranks leave it to the trainer: rank 0 may have begun writing
-            check_new_run_folder(out)  # before the launch and the minutes of set-up
+            check_new_run_folder(out, force=force)  # before the launch and the minutes of set-up
 
     if nproc is not None and "RANK" not in os.environ:  # the launcher: torchrun starts the ranks with our args
         options = {"--algo": algo, "--robot": robot, "--preset": preset, "--data": data, "--backend": backend,

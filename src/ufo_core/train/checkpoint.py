@@ -72,10 +72,10 @@ def resolve_checkpoint(path: Path) -> Path:
             target = root / (root / LATEST).read_text().strip()
             if not (target / "agent.json").is_file():
                 raise CheckpointError(f"{root / LATEST} names {target.name}, which is missing or incomplete")
-            _check_files(target, ["config.yaml"])
+            _check_files(target, "config", ["config.yaml"])
             return target
     if (path / "agent.json").is_file():
-        _check_files(path, ["config.yaml"])
+        _check_files(path, "config", ["config.yaml"])
         return path
     raise CheckpointError(f"{path}: no checkpoint here (expected a run folder with checkpoints/latest, or a "
                           "checkpoint folder with agent.json). Train first with `ufo train`, or pass the right path.")
@@ -87,7 +87,7 @@ def load_part(checkpoint: Path, name: str, device) -> Any | None:
     and what else the run keeps, never a reader's traceback."""
     if not (checkpoint / f"{name}.json").is_file():
         return None
-    _check_files(checkpoint, [f"{name}.json", f"{name}.safetensors"])
+    _check_files(checkpoint, f"{name} part", [f"{name}.json", f"{name}.safetensors"])
     try:
         return load_state(checkpoint / name, device)
     except (OSError, ValueError, KeyError, SafetensorError) as exc:  # JSONDecodeError is a ValueError
@@ -110,12 +110,12 @@ def _damaged_files(checkpoint: Path, names: list[str] | None = None) -> list[str
             or sha256_of(checkpoint / n) != expected[n]]
 
 
-def _check_files(checkpoint: Path, names: list[str]) -> None:
+def _check_files(checkpoint: Path, what: str, names: list[str]) -> None:
     bad = _damaged_files(checkpoint, names)
     if bad:
-        raise CheckpointError(f"checkpoint {checkpoint} is damaged: {', '.join(bad)} does not match the SHA-256 "
-                              f"recorded in its {CHECKSUMS} (a disk error, or a file changed by hand), so it is not "
-                              f"loaded; {_other_checkpoints(checkpoint)}")
+        raise CheckpointError(f"checkpoint {checkpoint} is damaged: its {what} ({', '.join(bad)}) does not match "
+                              f"the SHA-256 recorded in its {CHECKSUMS} (a disk error, or a file changed by hand), "
+                              f"so it is not loaded; {_other_checkpoints(checkpoint)}")
 
 
 def _other_checkpoints(checkpoint: Path) -> str:

@@ -8,11 +8,14 @@ structure, the scalars and a format stamp); `load_state` rebuilds the same tree.
 from __future__ import annotations
 
 import json
+import os
+import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from ufo_core import formats
@@ -49,7 +52,14 @@ def save_state(path: Path, tree: Any) -> None:
 
     skeleton = encode(tree)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_file(tensors, str(path.with_suffix(".safetensors")))
+    try:
+        save_file(tensors, str(path.with_suffix(".safetensors")))
+    except SafetensorError as exc:  # its I/O errors come as text: "... (os error 28)"; callers handle OSError
+        code = re.search(r"os error (\d+)", str(exc))
+        if code is None:
+            raise
+        raise OSError(int(code.group(1)), os.strerror(int(code.group(1))), str(path.with_suffix(".safetensors"))) \
+            from exc
     atomic_write_text(path.with_suffix(".json"), json.dumps({**formats.stamp("checkpoint"), "tree": skeleton}))
 
 

@@ -27,7 +27,7 @@ import yaml
 
 from ufo_core.env.config import EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
-from ufo_core.errors import ConfigError, UfoError
+from ufo_core.errors import ConfigError, UfoError, shorten
 from ufo_core.protocols import Agent, AgentContext
 from ufo_core.train.checkpoint import load_part, resolve_checkpoint, save_checkpoint
 from ufo_core.train.config import RunConfig
@@ -49,16 +49,33 @@ from ufo_core.train.run_log import STEP, RunLog, plot_learning_curves, read_metr
 TERMINAL_FRACTION = 0.25
 #: what a run folder holds once a run has written to it
 RUN_MARKERS = ("config.yaml", "metrics.csv", "checkpoints")
+#: every name a run, its evaluation and its export write at the top of a run folder (nonfinite*.json too)
+RUN_OUTPUTS = (*RUN_MARKERS, "tensorboard", "wandb", "report.md", "learning_curves.png", "eval", "export")
 
 
-def check_new_run_folder(run_dir: Path, held: list[str] | None = None) -> None:
+def check_new_run_folder(run_dir: Path, held: list[str] | None = None, *, force: bool = False) -> None:
     """Refuse to start a run in a folder that holds one: two runs' checkpoints, metrics and events would
     interleave, and `latest` would point at whichever wrote last. `held`: what was found there, when another
-    process looked (several ranks); by default this one looks."""
+    process looked (several ranks); by default this one looks.
+
+    Any other non-empty folder is refused too, unless `force`: it is the user's, and a run writes
+    `report.md` or `learning_curves.png` wherever it is pointed. Even with `force`, a folder holding a name
+    a run writes is refused, so a run never overwrites a file it did not write."""
     held = [n for n in RUN_MARKERS if (run_dir / n).exists()] if held is None else held
     if held:
         raise ConfigError(f"{run_dir} already holds a run ({', '.join(held)}): continue it with `ufo train "
                           f"--resume {run_dir}`, or give a new --out (or delete this folder)", field="--out")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} is a file, not a folder: give a new --out", field="--out")
+    present = sorted(p.name for p in run_dir.iterdir()) if run_dir.is_dir() else []
+    if present and not force:
+        raise ConfigError(f"{run_dir} is not empty and holds no ufo run ({shorten(present, 200)}): give a new or "
+                          "empty --out, or add --force to write the run beside these files (it never overwrites "
+                          "one)", field="--out")
+    clash = [n for n in present if n in RUN_OUTPUTS or n.startswith("nonfinite")]
+    if clash:
+        raise ConfigError(f"{run_dir} holds {', '.join(clash)}, which the run would write over and which ufo did "
+                          "not write: move them away, or give another --out", field="--out")
 
 
 class NonFiniteError(UfoError):
