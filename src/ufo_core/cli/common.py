@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import traceback
 from collections.abc import Callable
 from functools import wraps
 from typing import Any
@@ -10,24 +12,45 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from ufo_core.errors import UfoError
+from ufo_core.errors import NO_SPACE, UfoError
 
 console = Console()
 err_console = Console(stderr=True)
 
+#: set (to anything but "" or "0") for the traceback behind an error line; `ufo --debug` sets it
+DEBUG_ENV = "UFO_DEBUG"
+
+
+def debugging() -> bool:
+    return os.environ.get(DEBUG_ENV, "") not in ("", "0")
+
+
+def _fail(message: str) -> typer.Exit:
+    """Print one red error line (the traceback above it when debugging) and return the exit to raise."""
+    if debugging():
+        traceback.print_exc()
+    # the message is text, not markup: a path or a library's "[/file.cc:78]" must print as it is
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, markup=True)
+    return typer.Exit(2)
+
 
 def friendly(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Print a UfoError as one red line and exit 2, instead of a traceback: bad input is the user's to fix,
-    and the message already says where and how."""
+    and the message already says where and how. A disk that filled up (or a file over its size limit) is
+    the same kind of error wherever it struck. The traceback is shown with `ufo --debug` or UFO_DEBUG=1."""
 
     @wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
         except UfoError as exc:
-            # the message is text, not markup: a path or a library's "[/file.cc:78]" must print as it is
-            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, markup=True)
-            raise typer.Exit(2) from None
+            raise _fail(str(exc)) from None
+        except OSError as exc:
+            if exc.errno not in NO_SPACE:
+                raise
+            where = f" writing {exc.filename}" if exc.filename else ""
+            raise _fail(f"no space left{where} ({exc.strerror}): free space on that disk, or write elsewhere "
+                        "(--out, UFO_CACHE_DIR)") from None
 
     return wrapper
 

@@ -72,7 +72,7 @@ class TrainConfig(StrictModel):
     #: `--resume` continues); None: off
     max_seconds: float | None = Field(None, gt=0)
     seed: int = 4728
-    device: str = "auto"  # "auto": cuda when available, else cpu
+    device: str = Field("auto", pattern=r"^(auto|cpu|cuda(:\d+)?)$")  # "auto": cuda when available, else cpu
     #: PyTorch CPU threads (None: torch's default, one per core). On a CPU the simulator's threads share the
     #: cores with the learner's; oversubscribed, small matmuls slow down many-fold, so the tiny presets use 1
     torch_threads: int | None = Field(None, ge=1)

@@ -16,6 +16,7 @@ per `update_every` of its own transitions) and `buffer_size`. Rank 0 logs, evalu
 from __future__ import annotations
 
 import json
+import os
 import time
 import warnings
 from dataclasses import dataclass
@@ -129,9 +130,41 @@ def schedule_warnings(cfg: RunConfig, agent_cls: type[Agent], world_size: int = 
 
 
 def resolve_device(name: str) -> torch.device:
+    """`auto`: cuda when available, else cpu. A CUDA device this machine lacks is a ConfigError, not a
+    traceback from the first tensor put on it."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"'{name}' is not a device: use auto, cpu, cuda or cuda:N", field="train.device") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"'{name}': this machine has no usable CUDA GPU; use cpu (or auto)", field="train.device")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ConfigError(f"'{name}': this machine has {torch.cuda.device_count()} CUDA GPU(s), numbered from 0",
+                          field="train.device")
+    return device
+
+
+#: worlds one process simulates at most: 64x the paper's 1024, below where per-world buffers exhaust memory
+MAX_NUM_ENVS = 1 << 16
+
+
+def check_sizes(cfg: RunConfig, device: torch.device) -> None:
+    """Refuse sizes that cannot be allocated, before minutes of set-up end in an out-of-memory traceback: more
+    worlds than `MAX_NUM_ENVS`, or a replay buffer (`train.buffer_gb`) larger than the training device's
+    memory (the GPU's, or the machine's RAM on a CPU)."""
+    if cfg.env.num_envs > MAX_NUM_ENVS:
+        raise ConfigError(f"{cfg.env.num_envs:,} worlds is more than one process simulates ({MAX_NUM_ENVS:,}); "
+                          "lower --num-envs, or spread the worlds over ranks (--nproc)", field="env.num_envs")
+    if cfg.train.buffer_gb is not None:
+        if device.type == "cuda":
+            total, where = torch.cuda.get_device_properties(device).total_memory, f"the GPU {device}"
+        else:
+            total, where = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"), "this machine's RAM"
+        if cfg.train.buffer_gb * 2**30 > total:
+            raise ConfigError(f"a {cfg.train.buffer_gb:g} GiB replay buffer does not fit {where} "
+                              f"({total / 2**30:.1f} GiB): lower train.buffer_gb", field="train.buffer_gb")
 
 
 def load_robot_and_motions(robot_name: str, data: str | None, control_hz: float):
@@ -177,6 +210,7 @@ class Trainer:
         t = cfg.train
         seed = dist.rank_seed(t.seed)
         self.device = dist.device or resolve_device(t.device)
+        check_sizes(cfg, self.device)
         if self.device.type == "cuda":
             torch.backends.cuda.matmul.allow_tf32 = t.tf32
             torch.backends.cudnn.allow_tf32 = t.tf32
