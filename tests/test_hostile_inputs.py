@@ -434,3 +434,93 @@ except CheckpointError as exc:
     assert "step_000000000100 is intact" in done.stdout and "--resume" in done.stdout
     assert (run / "checkpoints" / "latest").read_text().strip() == "step_000000000100"
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["latest", "step_000000000100"]
+
+
+# ------------------------------------------------------------------ the CLI: one line, exit 2, no traceback
+
+
+def _ufo(*args: str, env: dict[str, str] | None = None):
+    from typer.testing import CliRunner
+
+    from ufo_core.cli.main import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], env={"COLUMNS": "300", **(env or {})})
+
+
+def _one_error_line(result, *words: str) -> str:
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    lines = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, result.output
+    for word in words:
+        assert word in lines[0], f"{word!r} not in {lines[0]!r}"
+    return lines[0]
+
+
+def test_out_refuses_a_users_folder_and_force_never_overwrites_its_files(tmp_path: Path) -> None:
+    """`--out DIR` into a folder that is not a run overwrote the user's report.md and learning_curves.png."""
+    from ufo_core.errors import ConfigError
+    from ufo_core.train.trainer import check_new_run_folder
+
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "report.md").write_text("my report\n")
+    (mine / "learning_curves.png").write_bytes(b"my plot")
+    _one_error_line(_ufo("train", "--preset", "tiny", "--out", mine), str(mine), "not empty", "--force")
+    _one_error_line(_ufo("train", "--preset", "tiny", "--out", mine, "--force"), "report.md",
+                    "learning_curves.png", "did not write")
+    assert (mine / "report.md").read_text() == "my report\n" and sorted(p.name for p in mine.iterdir()) == [
+        "learning_curves.png", "report.md"]
+    other = tmp_path / "papers"
+    other.mkdir()
+    (other / "paper.pdf").write_bytes(b"%PDF")
+    with pytest.raises(ConfigError, match="not empty"):
+        check_new_run_folder(other)
+    check_new_run_folder(other, force=True)  # beside the user's files, none of which a run writes
+    check_new_run_folder(tmp_path / "new")
+    (tmp_path / "empty").mkdir()
+    check_new_run_folder(tmp_path / "empty")
+
+
+@pytest.mark.parametrize(("option", "words"), [
+    (["--set", "train.device=gpu0"], ["train.device"]),
+    (["--set", "train.device=cuda:99"], ["train.device", "cuda:99"]),
+    (["--num-envs", "1000000000"], ["env.num_envs", "--num-envs"]),
+    (["--set", "train.buffer_gb=1e9"], ["train.buffer_gb", "does not fit"]),
+])
+def test_impossible_devices_and_sizes_are_one_line_before_set_up(tmp_path: Path, option: list[str],
+                                                                  words: list[str]) -> None:
+    result = _ufo("train", "--preset", "tiny", "--out", tmp_path / "run", *option)
+    _one_error_line(result, *words)
+    assert not (tmp_path / "run").exists()
+
+
+def test_debug_shows_the_traceback_behind_the_line(tmp_path: Path) -> None:
+    bad = tmp_path / "noise.npz"
+    bad.write_bytes(b"not a zip at all")
+    quiet = _ufo("data", "inspect", bad, "--robot", "g1")
+    _one_error_line(quiet, str(bad), "not a zip archive")
+    for loud in (_ufo("--debug", "data", "inspect", bad, "--robot", "g1"),
+                 _ufo("data", "inspect", bad, "--robot", "g1", env={"UFO_DEBUG": "1"})):
+        assert loud.exit_code == 2 and "Traceback" in loud.output and "not a zip archive" in loud.output
+
+
+def test_full_disk_while_writing_the_cache_is_one_line(tmp_path: Path, robot, monkeypatch) -> None:
+    """A real failing write: this process's file-size limit (RLIMIT_FSIZE, restored after) fails the cache
+    entry's write with EFBIG, as a full disk fails it with ENOSPC."""
+    import resource
+    import signal
+
+    clip = _standing_csv(tmp_path / "stand.csv", robot, frames=2000)
+    monkeypatch.setenv("UFO_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    previous = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (256 << 10, hard))
+    try:
+        result = _ufo("data", "import", clip, "--robot", "g1", "--fps", "30")
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, previous)
+    _one_error_line(result, "no space to write the motion cache entry", "UFO_CACHE_DIR")
+    assert not list((tmp_path / "cache").rglob("*.npz"))  # no partial entry left

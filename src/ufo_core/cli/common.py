@@ -17,12 +17,17 @@ from ufo_core.errors import NO_SPACE, UfoError
 console = Console()
 err_console = Console(stderr=True)
 
-#: set (to anything but "" or "0") for the traceback behind an error line; `ufo --debug` sets it
+#: set (to anything but "" or "0") for the traceback behind an error line, as `ufo --debug` asks
 DEBUG_ENV = "UFO_DEBUG"
+_debug_option = [False]  # `ufo --debug` of this invocation (set by the app's callback on every command)
+
+
+def set_debug(on: bool) -> None:
+    _debug_option[0] = on
 
 
 def debugging() -> bool:
-    return os.environ.get(DEBUG_ENV, "") not in ("", "0")
+    return _debug_option[0] or os.environ.get(DEBUG_ENV, "") not in ("", "0")
 
 
 def _fail(message: str) -> typer.Exit:

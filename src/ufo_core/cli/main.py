@@ -6,7 +6,7 @@ import typer
 
 from ufo_core import __version__
 from ufo_core.cli import data, robot, sim
-from ufo_core.cli.common import DEBUG_ENV, err_console
+from ufo_core.cli.common import DEBUG_ENV, err_console, set_debug
 from ufo_core.cli.deploy import deploy
 from ufo_core.cli.eval import evaluate, prompt
 from ufo_core.cli.export import export
@@ -43,8 +43,5 @@ def main(version: bool = typer.Option(False, "--version", callback=_version, is_
          debug: bool = typer.Option(False, "--debug", help=f"Show the traceback behind an error line (or set "
                                                           f"{DEBUG_ENV}=1).")) -> None:
     """Errors on bad input are one line naming the cause and the fix, with exit code 2."""
-    if debug:
-        import os
-
-        os.environ[DEBUG_ENV] = "1"
+    set_debug(debug)
     err_console.print(f"[dim]ufo {__version__} · {simulator_line()}[/]", highlight=False)
