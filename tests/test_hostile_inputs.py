@@ -5,6 +5,7 @@ line and exits 2 instead of a traceback."""
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import pickle
@@ -12,6 +13,7 @@ import subprocess
 import sys
 import time
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -411,29 +413,38 @@ def test_checkpoint_config_changed_by_hand_is_refused_before_loading(tmp_path: P
 
 
 def test_full_disk_while_saving_a_checkpoint_keeps_the_last_one(tmp_path: Path) -> None:
-    """A real write failure: the child's file-size limit (RLIMIT_FSIZE) fails the write with EFBIG, as a full
-    disk fails it with ENOSPC; the error is one line, and `latest` still names the complete checkpoint."""
+    """A real write failure: the file-size limit (RLIMIT_FSIZE, restored after) fails the write with EFBIG,
+    as a full disk fails it with ENOSPC; the error is one line, and `latest` still names the complete
+    checkpoint."""
+    import torch
+
+    from ufo_core.train.checkpoint import CheckpointError, save_checkpoint
+
     run = tmp_path / "run"
     _save(run, 100)
-    child = f"""
-import resource, signal, sys
-sys.path.insert(0, {str(Path(__file__).parent)!r})
-signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-import torch
-from pathlib import Path
-from ufo_core.train.checkpoint import CheckpointError, save_checkpoint
-resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
-try:
-    save_checkpoint(Path({str(run)!r}), 200, {{"agent": {{"w": torch.zeros(1024, 1024)}}}}, "algo: fb\\n", keep=3)
-except CheckpointError as exc:
-    print("REFUSED:", exc)
-"""
-    done = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.startswith("REFUSED: no space to write checkpoint step_000000000200"), done.stdout
-    assert "step_000000000100 is intact" in done.stdout and "--resume" in done.stdout
+    with _file_size_limit(1 << 20), pytest.raises(CheckpointError) as err:
+        save_checkpoint(run, 200, {"agent": {"w": torch.zeros(1024, 1024)}}, "algo: fb\n", keep=3)
+    message = str(err.value)
+    assert message.startswith("no space to write checkpoint step_000000000200") and "\n" not in message
+    assert "step_000000000100 is intact" in message and "--resume" in message
     assert (run / "checkpoints" / "latest").read_text().strip() == "step_000000000100"
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["latest", "step_000000000100"]
+
+
+@contextlib.contextmanager
+def _file_size_limit(limit: int) -> Iterator[None]:
+    """Writes past `limit` bytes fail with EFBIG (SIGXFSZ ignored) until the block ends."""
+    import resource
+    import signal
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    previous = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+        signal.signal(signal.SIGXFSZ, previous)
 
 
 # ------------------------------------------------------------------ the CLI: one line, exit 2, no traceback
@@ -508,19 +519,10 @@ def test_debug_shows_the_traceback_behind_the_line(tmp_path: Path) -> None:
 def test_full_disk_while_writing_the_cache_is_one_line(tmp_path: Path, robot, monkeypatch) -> None:
     """A real failing write: this process's file-size limit (RLIMIT_FSIZE, restored after) fails the cache
     entry's write with EFBIG, as a full disk fails it with ENOSPC."""
-    import resource
-    import signal
-
     clip = _standing_csv(tmp_path / "stand.csv", robot, frames=2000)
     monkeypatch.setenv("UFO_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.chdir(tmp_path)
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-    previous = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (256 << 10, hard))
-    try:
+    with _file_size_limit(256 << 10):
         result = _ufo("data", "import", clip, "--robot", "g1", "--fps", "30")
-    finally:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
-        signal.signal(signal.SIGXFSZ, previous)
     _one_error_line(result, "no space to write the motion cache entry", "UFO_CACHE_DIR")
     assert not list((tmp_path / "cache").rglob("*.npz"))  # no partial entry left
