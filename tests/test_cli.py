@@ -39,7 +39,8 @@ def test_import_then_quickstart_on_the_manifest(tmp_path):
     data.mkdir()
     for name in ("walk1_subject1.csv", "run1_subject2.csv"):
         (data / name).symlink_to(LAFAN / name)
-    result = _ufo("data", "import", f"lafan={data}", "--fps", "lafan=30", "--robot", "g1", "--out", "m.yaml",
+    # named by a glob: a folder's links leading out of it are refused (tests/test_hostile_inputs.py)
+    result = _ufo("data", "import", f"lafan={data}/*.csv", "--fps", "lafan=30", "--robot", "g1", "--out", "m.yaml",
                   "--report", "rep", cwd=tmp_path, cache=tmp_path / "cache")
     assert result.returncode == 0, result.stderr
     manifest = yaml.safe_load((tmp_path / "m.yaml").read_text())
