@@ -20,10 +20,20 @@ from ufo_core.robot.model import RobotModel
 
 
 def resolve_device(name: str) -> torch.device:
-    """`train.device` or `--device`: "auto" is the GPU when CUDA has one, else the CPU."""
+    """`train.device` or `--device`: "auto" is the GPU when CUDA has one, else the CPU. A CUDA device this
+    machine lacks is a ConfigError, not a traceback from the first tensor put on it."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"'{name}' is not a device: use auto, cpu, cuda or cuda:N", field="train.device") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"'{name}': this machine has no usable CUDA GPU; use cpu (or auto)", field="train.device")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ConfigError(f"'{name}': this machine has {torch.cuda.device_count()} CUDA GPU(s), numbered from 0",
+                          field="train.device")
+    return device
 
 
 def load_robot(robot_name: str) -> RobotModel:

@@ -14,6 +14,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import Field, model_validator
 
+from ufo_core import strict_yaml
 from ufo_core.config import StrictModel
 from ufo_core.env.config import EnvConfig
 from ufo_core.errors import ConfigError
@@ -71,7 +72,7 @@ class TrainConfig(StrictModel):
     #: `--resume` continues); None: off
     max_seconds: float | None = Field(None, gt=0)
     seed: int = 4728
-    device: str = "auto"  # "auto": cuda when available, else cpu
+    device: str = Field("auto", pattern=r"^(auto|cpu|cuda(:\d+)?)$")  # "auto": cuda when available, else cpu
     #: PyTorch CPU threads (None: torch's default, one per core). On a CPU the simulator's threads share the
     #: cores with the learner's; oversubscribed, small matmuls slow down many-fold, so the tiny presets use 1
     torch_threads: int | None = Field(None, ge=1)
@@ -143,7 +144,7 @@ def parse_override(text: str) -> dict[str, Any]:
 
 def load_config_file(path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = strict_yaml.load(path.read_text(), path)
     except (OSError, yaml.YAMLError) as exc:
         raise ConfigError(f"cannot read config: {exc}", source=path) from None
     if not isinstance(data, dict):
