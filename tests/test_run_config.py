@@ -153,6 +153,29 @@ def test_bad_agent_field_is_named(override: str, field: str, tmp_path: Path) -> 
     assert info.value.field == field and info.value.source == str(config_file)
 
 
+@pytest.mark.parametrize(("override", "field", "nearest"), [
+    ("agent.lr_ff=1e-4", "agent.lr_ff", "'lr_f'"),
+    ("agent.forward.hiden=64", "agent.forward.hiden", "'hidden'"),
+    ("train.log_evry=10", "train.log_evry", "'log_every'"),
+    ("trian.seed=1", "trian", "'train'"),
+])
+def test_unknown_key_names_the_nearest_valid_keys_and_the_fix(override: str, field: str, nearest: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        _resolve(preset="tiny", sets=[override])
+    assert info.value.field == field
+    message = info.value.message
+    assert f"unknown key '{field.rsplit('.', 1)[-1]}': did you mean {nearest}" in message, message
+    assert "Rename it" in message and "valid keys here:" in message
+
+
+def test_unknown_key_without_a_near_one_lists_the_valid_keys() -> None:
+    with pytest.raises(ConfigError) as info:
+        _resolve(preset="tiny", sets=["train.zzzzzz=1"])
+    assert "did you mean" not in info.value.message
+    assert "remove it or use one of the valid keys" in info.value.message
+    assert all(k in info.value.message for k in TrainConfig.model_fields)
+
+
 def test_agent_cross_field_check_names_the_agent_section() -> None:
     with pytest.raises(ConfigError) as info:
         _resolve(preset="tiny", sets=["agent.batch_size=100"])  # not a multiple of seq_length 8

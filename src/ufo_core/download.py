@@ -101,13 +101,20 @@ class OfflineError(FetchError):
         self.host = host
         self.directory = directory
         self.missing = [dest for dest, _ in missing]
-        shown = "\n".join(f"  {dest} from {url}" for dest, url in missing[:_MISSING_SHOWN])
-        more = len(missing) - _MISSING_SHOWN
-        rest = f"\n  and {more} more from {base_url}" if more > 0 else ""
+        if len(missing) <= _MISSING_SHOWN:
+            listed = [f"  {dest} from {url}" for dest, url in missing]
+        else:  # one line a folder: the URLs all start with base_url, which is said once
+            folders: dict[str, int] = {}
+            for dest, _ in missing:
+                folder = str(PurePosixPath(dest).parent)
+                folders[folder] = folders.get(folder, 0) + 1
+            listed = [f"  {n} in {'the top folder' if folder == '.' else folder + '/'}"
+                      for folder, n in sorted(folders.items())] + [f"  from below {base_url}"]
+        lines = "\n".join(listed)
         super().__init__(
-            f"cannot reach {host} ({reason}); you appear to be offline. Download the files manually from the "
-            f"URLs below and place them in {directory}, or {alternative}. "
-            f"Still missing {len(missing)} file(s):\n{shown}{rest}"
+            f"cannot reach {host} ({reason}); you appear to be offline.\n"
+            f"Still missing {len(missing)} file(s) in {directory}:\n{lines}\n"
+            f"Download them by hand into that folder (same layout), or {alternative}."
         )
 
 

@@ -11,8 +11,8 @@ from rich.console import Console
 from rich.markup import escape
 
 from ufo_core.errors import UfoError
+from ufo_core.progress import console  # noqa: F401  (one console for rows and progress bars)
 
-console = Console()
 err_console = Console(stderr=True)
 
 
@@ -26,7 +26,9 @@ def friendly(fn: Callable[..., Any]) -> Callable[..., Any]:
             return fn(*args, **kwargs)
         except UfoError as exc:
             # the message is text, not markup: a path or a library's "[/file.cc:78]" must print as it is
-            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, markup=True)
+            # soft_wrap: the terminal wraps long lines, so a URL or a command in the message copies whole
+            err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, markup=True,
+                              soft_wrap=True)
             raise typer.Exit(2) from None
 
     return wrapper

@@ -81,7 +81,9 @@ def init(mjcf: Path = typer.Argument(..., exists=True, dir_okay=False), name: st
 def fetch(name: str = typer.Argument(..., help="A registered robot that ufo can download (see `ufo robot list`)."),
           dest: Path = typer.Option(None, help="Root folder (default $UFO_ROBOT_DIR or ~/.cache/ufo/robots); "
                                                "ufo finds the model there only if UFO_ROBOT_DIR names it too."),
-          mirror: str = typer.Option(None, help="Mirror URL replacing the source (http, https or file).")) -> None:
+          mirror: str = typer.Option(None, help="Mirror replacing the source (http, https or file URL) of the "
+                                                "folder that holds the MJCF, e.g. file:///PATH/booster_assets/"
+                                                "robots/K1 for booster-k1, not the repository's root.")) -> None:
     """Download a robot's MJCF and meshes at a pinned commit and check every file's SHA-256."""
     from rich.progress import BarColumn, DownloadColumn, Progress, TextColumn, TimeElapsedColumn
 

@@ -34,7 +34,7 @@ def render(out: Path = typer.Option(Path("runs/video.mp4")), robot: str = typer.
            manifest: Path = typer.Option(None, help="Motion manifest (default: the synthetic set)."),
            clip: str = typer.Option(None, help="Clip name (default: the first)."),
            mode: str = typer.Option("reference", help="reference: play the clip; pd: simulate PD tracking of it."),
-           seconds: float = typer.Option(5.0), width: int = typer.Option(640), height: int = typer.Option(480)) -> None:
+           seconds: float = typer.Option(5.0), width: int = typer.Option(480), height: int = typer.Option(360)) -> None:
     """Render a clip to MP4 offscreen: as recorded (reference) or simulated with the PD targets set to its
     joint positions (pd, open loop: shows what the physics does without a policy)."""
     if out.is_dir():

@@ -304,17 +304,20 @@ def write_report(out: Path, results: dict[str, Any], *, header: dict[str, str], 
 def render_videos(robot: RobotModel, recording: Recording, out: Path, *, count: int, fps: float,
                   prefix: str) -> list[Path]:
     """MP4s of `count` episodes spread over the recorded ones: simulation, and beside it the reference when
-    there is one."""
-    from ufo_core.sim.video import render_qpos
+    there is one; one renderer for all of them."""
+    from ufo_core.sim.video import VideoRenderer
 
     worlds = recording.qpos.shape[0]
     picks = sorted({int(i) for i in np.linspace(0, worlds - 1, min(count, worlds)).round()}) if count else []
+    if not picks:
+        return []
     paths = []
-    for w in picks:
-        n = int(recording.lengths[w])
-        name = recording.labels[w].replace("/", "_").replace(":", "_").replace("@", "_from_")
-        panels = [recording.qpos[w, :n].numpy()]
-        if recording.reference is not None:
-            panels.append(recording.reference[w, :n].numpy())
-        paths.append(render_qpos(robot, panels, out / f"{prefix}_{name}.mp4", fps=fps, width=480, height=360))
+    with VideoRenderer(robot) as renderer:
+        for w in picks:
+            n = int(recording.lengths[w])
+            name = recording.labels[w].replace("/", "_").replace(":", "_").replace("@", "_from_")
+            panels = [recording.qpos[w, :n].numpy()]
+            if recording.reference is not None:
+                panels.append(recording.reference[w, :n].numpy())
+            paths.append(renderer.write(panels, out / f"{prefix}_{name}.mp4", fps=fps))
     return paths

@@ -20,6 +20,11 @@ from ufo_core.errors import ConfigError
 from ufo_core.motion.files import motion_files_in, motion_suffixes
 from ufo_core.motion.validate import MAX_FPS, MIN_FPS
 
+#: What to do with a motion file (or anything else) given where a manifest belongs (`--data`, `--manifest`).
+_NOT_A_MANIFEST = ("{path} is not a manifest: to train or evaluate on motion files, import them first, "
+                   "e.g. `ufo data import mine={path} --robot g1 --fps 30 --out manifest.yaml` (--fps for files "
+                   "that state no rate), then pass manifest.yaml")
+
 
 class DatasetEntry(StrictModel):
     """One source: files, folders or glob patterns of one format, at one mixture weight.
@@ -129,12 +134,15 @@ class Manifest(StrictModel):
     def read(cls, path: str | Path) -> tuple[Manifest, Path]:
         """Load and version-check; returns the manifest and the folder its paths are relative to."""
         path = Path(path)
+        if path.name.lower().endswith(motion_suffixes()):
+            raise ConfigError(_NOT_A_MANIFEST.format(path=path), source=path)
         try:
             data = yaml.safe_load(path.read_text())
-        except (OSError, yaml.YAMLError) as exc:
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
             raise ConfigError(f"cannot read manifest: {exc}", source=path) from None
         if not isinstance(data, dict):
-            raise ConfigError("a manifest is a YAML mapping", source=path)
+            raise ConfigError(f"a manifest is a YAML mapping of datasets; {_NOT_A_MANIFEST.format(path=path)}",
+                              source=path)
         data.setdefault("format", "manifest")
         data.setdefault("format_version", formats.FORMAT_VERSIONS["manifest"])
         formats.check("manifest", data, path)

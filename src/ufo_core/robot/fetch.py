@@ -109,11 +109,20 @@ def fetch_robot(
         raise FetchError(f"mirror '{source}': URL scheme must be one of {', '.join(URL_SCHEMES)}")
     remote = [RemoteFile(dest=f.path, url=join_url(source, f.path), bytes=f.bytes, sha256=f.sha256)
               for f in download.files]
-    alternative = (f"copy those files from a checkout of {download.repo} at commit {download.commit} there, "
-                   "keeping their folder layout")
+    alternative = (f"from a checkout of {download.repo} at commit {download.commit}, run\n"
+                   f"  ufo robot fetch {name} --mirror file:///PATH/TO/{mirror_folder(download)}\n"
+                   f"(the folder that holds {download.mjcf}, not the repository's root)")
     fetch_files(remote, directory, base_url=source, alternative=alternative, timeout=timeout, progress=progress)
     _write_metadata(name, download, directory)
     return directory / download.mjcf
+
+
+def mirror_folder(download: RobotDownload) -> str:
+    """The folder of a checkout that `--mirror` must name: the repository's name and the path below the
+    commit in a raw URL (`booster_assets/robots/K1`), or the repository's name where the URL has no
+    commit."""
+    below = download.base_url.partition(f"/{download.commit}/")[2]
+    return f"{download.repo.rsplit('/', 1)[-1]}/{below}".rstrip("/")
 
 
 def cached_mjcf(name: str, download: RobotDownload, dest_root: Path | None = None) -> Path | None:

@@ -89,10 +89,12 @@ def foot_bodies(robot: RobotModel) -> tuple[str, ...]:
 
 
 def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_training: bool = True,
-                    colliders: ColliderStyle = "fitted", actuator: ActuatorModel = "dc-motor") -> SimModel:
+                    colliders: ColliderStyle = "fitted", actuator: ActuatorModel = "dc-motor",
+                    spec: mujoco.MjSpec | None = None) -> SimModel:
     """The simulation model of `robot` (module docstring). `colliders` applies to the training model only;
-    the rendering model (`for_training=False`) keeps the MJCF's own geometry. `actuator`: "dc-motor" or
-    "clamped" (module docstring)."""
+    the rendering model (`for_training=False`) keeps the MJCF's own geometry, or that of `spec` when given
+    (the robot's MJCF with lighter meshes: `ufo_core.sim.video`). `actuator`: "dc-motor" or "clamped"
+    (module docstring)."""
     if actuator not in ACTUATOR_MODELS:
         raise ValueError(f"unknown actuator model '{actuator}' (choose from {', '.join(ACTUATOR_MODELS)})")
     if for_training:
@@ -100,7 +102,7 @@ def build_sim_model(robot: RobotModel, *, physics_hz: float = 200.0, for_trainin
 
         simplified = simplify_collisions(robot.mjcf_path, shapes=colliders, feet=foot_bodies(robot))
         spec = mujoco.MjSpec.from_string(simplified.xml)
-    else:
+    elif spec is None:
         spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
     spec.option.timestep = 1.0 / physics_hz
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
