@@ -109,3 +109,16 @@ def test_a_damaged_checkpoint_is_named_with_what_else_the_run_keeps(run: Path, t
         _fails(_ufo("eval", "run", "--videos", "0", "--suite", "tracking", cwd=tmp_path), "is damaged")
         assert not (copy / "eval").exists()  # no empty result folder left behind
         _fails(_ufo("export", "run", cwd=tmp_path), "is damaged")
+
+
+def test_a_misspelt_key_names_the_nearest_valid_one(tmp_path: Path):
+    result = _ufo("train", "--env-steps", "16", "--set", "agent.lr_ff=1e-4", "--out", "run", cwd=tmp_path)
+    _fails(result, "field 'agent.lr_ff'", "unknown key 'lr_ff': did you mean 'lr_f'", "Rename it")
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_motion_file_as_data_names_the_import_command(tmp_path: Path):
+    (tmp_path / "clip.csv").write_text("0.0,0.0,0.79\n")
+    result = _ufo("train", "--env-steps", "16", "--data", "clip.csv", "--out", "run", cwd=tmp_path)
+    _fails(result, "clip.csv is not a manifest", "ufo data import mine=", "clip.csv --robot g1 --fps 30 --out "
+           "manifest.yaml", "then pass manifest.yaml")

@@ -156,6 +156,35 @@ def test_unreachable_mirror_says_offline_and_how_to_get_the_files(tmp_path: Path
     assert sorted(info.value.missing) == sorted(TINY_FILES)
 
 
+def test_offline_k1_counts_the_missing_files_and_gives_the_mirror_form_that_works(tmp_path: Path) -> None:
+    """The real K1 pin (25 files) against a host that refuses: one line a folder with its count, the base URL
+    once and whole on its own line, and the `--mirror` command naming the model folder of a checkout."""
+    from ufo_robots.k1 import K1_DOWNLOAD
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        base = f"http://127.0.0.1:{sock.getsockname()[1]}/booster_assets/robots/K1/"
+    with pytest.raises(OfflineError) as info:
+        fetch_robot("booster-k1", K1_DOWNLOAD, tmp_path, base_url=base, timeout=2)
+    lines = str(info.value).splitlines()
+    assert f"Still missing 25 file(s) in {tmp_path / 'booster-k1'}:" in lines
+    assert "  1 in the top folder" in lines and "  24 in meshes/" in lines
+    assert f"  each at {base} + its path" in lines
+    assert "  ufo robot fetch booster-k1 --mirror file:///PATH/TO/booster_assets/robots/K1" in lines
+    assert not any(".STL" in line for line in lines)  # counted, not four of them named
+
+
+@needs_k1
+def test_mirror_wants_the_model_folder_not_the_level_above(tmp_path: Path) -> None:
+    """What `--mirror`'s help and the offline error say: the folder holding the MJCF works (the shared copy
+    is that folder of booster_assets at the pinned commit); the level above it does not."""
+    from ufo_robots.k1 import K1_DOWNLOAD
+
+    with pytest.raises(DownloadError, match="cannot download"):
+        fetch_robot("booster-k1", K1_DOWNLOAD, tmp_path, base_url=SHARED_K1.parent.as_uri())
+    assert fetch_robot("booster-k1", K1_DOWNLOAD, tmp_path, base_url=SHARED_K1.as_uri()).is_file()
+
+
 def test_cache_root_comes_from_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("UFO_ROBOT_DIR", str(tmp_path / "robots"))
     assert robot_dir("tiny") == tmp_path / "robots" / "tiny"

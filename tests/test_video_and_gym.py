@@ -108,3 +108,45 @@ def test_gym_reset_seed_is_reproducible(gym_env):
     second = gym_env.step(np.full((3, 29), 0.1, np.float32))[0]
     for key in first:
         np.testing.assert_array_equal(first[key], second[key])
+
+
+def test_clustered_meshes_keep_the_robots_shape_with_far_fewer_triangles():
+    """The rendering model's meshes (vertices merged in 1 cm cells): at a random pose every mesh geom's world
+    bounding box stays within a cell of the original's, with at least 5x fewer triangles in all."""
+    import mujoco
+
+    from ufo_core.sim.video import MESH_CELL_M, simplified_meshes
+
+    robot = RobotModel.load(g1_spec())
+    original = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
+    light = simplified_meshes(robot).compile()
+    assert light.nmesh == original.nmesh and light.nmeshface * 5 < original.nmeshface
+    qpos = original.qpos0.copy()
+    qpos[7:] += np.random.default_rng(0).uniform(-0.4, 0.4, original.nq - 7)
+    boxes = []
+    for model in (original, light):
+        data = mujoco.MjData(model)
+        data.qpos[:] = qpos
+        mujoco.mj_kinematics(model, data)
+        box = {}
+        for g in np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_MESH):
+            i = model.geom_dataid[g]
+            vertices = model.mesh_vert[model.mesh_vertadr[i]:model.mesh_vertadr[i] + model.mesh_vertnum[i]]
+            world = data.geom_xpos[g] + vertices @ data.geom_xmat[g].reshape(3, 3).T
+            box[g] = np.concatenate([world.min(0), world.max(0)])
+        boxes.append(box)
+    assert boxes[0].keys() == boxes[1].keys() and len(boxes[0]) > 30
+    worst = max(np.abs(boxes[0][g] - boxes[1][g]).max() for g in boxes[0])
+    assert worst < MESH_CELL_M
+
+
+def test_cluster_vertices_merges_within_a_cell_and_keeps_winding():
+    from ufo_core.sim.video import cluster_vertices
+
+    # two triangles of a square, and a sliver whose two near corners fall in one 1 cm cell
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.001, 0, 0], [0.5, 0.5, 0.5]])
+    faces = np.array([[0, 1, 2], [0, 2, 3], [0, 4, 5]])
+    merged, kept = cluster_vertices(vertices, faces, 0.01)
+    assert len(merged) == 5 and len(kept) == 2  # the sliver collapsed
+    normals = np.cross(merged[kept[:, 1]] - merged[kept[:, 0]], merged[kept[:, 2]] - merged[kept[:, 0]])
+    assert np.all(normals[:, 2] > 0)  # the square still faces +z

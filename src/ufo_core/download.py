@@ -109,7 +109,7 @@ class OfflineError(FetchError):
                 folder = str(PurePosixPath(dest).parent)
                 folders[folder] = folders.get(folder, 0) + 1
             listed = [f"  {n} in {'the top folder' if folder == '.' else folder + '/'}"
-                      for folder, n in sorted(folders.items())] + [f"  from below {base_url}"]
+                      for folder, n in sorted(folders.items())] + [f"  each at {base_url} + its path"]
         lines = "\n".join(listed)
         super().__init__(
             f"cannot reach {host} ({reason}); you appear to be offline.\n"

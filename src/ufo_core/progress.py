@@ -11,24 +11,40 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 from rich.console import Console
-from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn,
-                           TimeElapsedColumn, TimeRemainingColumn)
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 #: The console every command prints to (`ufo_core.cli.common` re-exports it).
 console = Console()
 
 
 @contextmanager
-def progress_bar(description: str, total: int, *, unit: str, rate: Callable[[], str] | None = None,
-                 ) -> Iterator[Callable[[int], None]]:
-    """A bar with done/total, elapsed time and ETA; yields `advance(n)`. `rate`, when given, returns extra
-    text redrawn with the bar (e.g. updates/s). Off the terminal the bar is disabled and `advance` costs a
-    method call."""
-    columns = [TextColumn("{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
-               TextColumn(unit), TaskProgressColumn(), TimeElapsedColumn(), TextColumn("ETA"),
-               TimeRemainingColumn(), TextColumn("{task.fields[rate]}")]
+def progress_bar(
+    description: str, total: int, *, unit: str, completed: int = 0, rate: Callable[[], str] | None = None
+) -> Iterator[Callable[[int], None]]:
+    """A bar with done/total (from `completed`, e.g. a resumed run's steps), elapsed time and ETA; yields
+    `advance(n)`. `rate`, when given, returns extra text redrawn with the bar (e.g. updates/s). Off the
+    terminal the bar is disabled and `advance` costs a method call."""
+    columns = [
+        TextColumn("{task.description}"),
+        BarColumn(bar_width=24),
+        MofNCompleteColumn(),
+        TextColumn(unit),
+        TaskProgressColumn(),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[rate]}"),
+    ]
     with Progress(*columns, console=console, disable=not console.is_terminal, transient=True) as bar:
-        task = bar.add_task(description, total=total, rate="")
+        task = bar.add_task(description, total=total, completed=completed, rate="")
 
         def advance(n: int) -> None:
             bar.update(task, advance=n, rate=rate() if rate is not None else "")

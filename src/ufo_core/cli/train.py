@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
 
 from ufo_core.cli.common import console, friendly
 from ufo_core.errors import ConfigError
+from ufo_core.progress import print_row, progress_bar
 
 
 @friendly
@@ -108,21 +111,44 @@ def train(
 
     def show(row: dict[str, float]) -> None:
         if "eval/fall_rate" in row:  # the training-time evaluation (the untrained policy at step 0)
-            console.print(f"{int(row[STEP]):>10,} steps  eval: falls {100 * row['eval/fall_rate']:.0f} %, time to "
-                          f"fall {row.get('eval/time_to_fall_s', float('nan')):.2f} s, upright "
-                          f"{100 * row.get('eval/upright_share', float('nan')):.0f} %, MAE "
-                          f"{row['eval/mae']:.3f} rad", highlight=False)
+            print_row(f"{int(row[STEP]):>10,} steps  eval: falls {100 * row['eval/fall_rate']:.0f} %, time to "
+                      f"fall {row.get('eval/time_to_fall_s', float('nan')):.2f} s, upright "
+                      f"{100 * row.get('eval/upright_share', float('nan')):.0f} %, MAE {row['eval/mae']:.3f} rad")
         if "time/env_steps_per_s" not in row:
             return
         keys = [f"train/{k}" for k in headline if f"train/{k}" in row] or [k for k in row if k.startswith("train/")][:4]
         losses = "  ".join(f"{k.split('/', 1)[1]} {row[k]:.3g}" for k in keys)
-        console.print(f"{int(row[STEP]):>10,} steps  {row['time/env_steps_per_s']:8.0f} steps/s  "
-                      f"{int(row['updates']):>7,} updates  {losses}", highlight=False)
+        print_row(f"{int(row[STEP]):>10,} steps  {row['time/env_steps_per_s']:8.0f} steps/s  "
+                  f"{int(row['updates']):>7,} updates  {losses}")
 
-    trainer.run(on_row=show if dist.is_main else None)
+    if dist.is_main:
+        with _training_bar(trainer) as on_step:
+            trainer.run(on_row=show, on_step=on_step)
+    else:
+        trainer.run()
     dist.barrier()  # the other ranks wait for rank 0's report, so that no rank tears down while another works
     dist.close()
     say(f"done: {run_dir}/metrics.csv, {run_dir}/learning_curves.png, checkpoints in {run_dir}/checkpoints")
+
+
+@contextmanager
+def _training_bar(trainer) -> Iterator[Callable[[int, int], None]]:
+    """A bar of env steps against the run's total, with its ETA and the learner's updates/s; yields the
+    trainer's `on_step`."""
+    first = trainer.progress.updates
+    seen = {"steps": trainer.progress.env_steps, "updates": first}
+    clock = time.monotonic()
+
+    def rate() -> str:
+        return f"{(seen['updates'] - first) / max(time.monotonic() - clock, 1e-9):.1f} updates/s"
+
+    with progress_bar("training", trainer.cfg.train.env_steps, unit="env steps", completed=seen["steps"],
+                      rate=rate) as advance:
+        def on_step(steps: int, updates: int) -> None:
+            done, seen["steps"], seen["updates"] = steps - seen["steps"], steps, updates
+            advance(done)
+
+        yield on_step
 
 
 def resumed_config(run: Path, *, sets: list[str], env_steps: int | None):

@@ -16,6 +16,7 @@ from torch import Tensor
 
 from ufo_core.env.config import DomainRandomization, EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.progress import progress_bar
 from ufo_core.protocols import Agent
 
 #: acts for every world: (observations, latents (W, d)) → actions (W, n)
@@ -84,13 +85,15 @@ def run_episodes(env: HumanoidEnv, policy: Policy, latents: Tensor, steps: int, 
     frames = [env.backend.state().qpos.cpu()]
     recorded = []
     clock = time.perf_counter()
-    for t in range(steps):
-        z = latents if latents.dim() == 2 else latents[:, t]
-        action = policy({k: v.to(device) for k, v in obs.items()}, z.to(device))
-        obs = env.step(action).obs
-        frames.append(env.backend.state().qpos.cpu())
-        if record is not None:
-            recorded.append(record(env).detach().cpu())
+    with progress_bar(f"{env.num_envs} episodes", steps, unit="steps") as advance:
+        for t in range(steps):
+            z = latents if latents.dim() == 2 else latents[:, t]
+            action = policy({k: v.to(device) for k, v in obs.items()}, z.to(device))
+            obs = env.step(action).obs
+            frames.append(env.backend.state().qpos.cpu())
+            if record is not None:
+                recorded.append(record(env).detach().cpu())
+            advance(1)
     return Rollout(qpos=torch.stack(frames, dim=1), recorded=torch.stack(recorded, dim=1) if record else None,
                    seconds=time.perf_counter() - clock)
 

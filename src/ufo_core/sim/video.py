@@ -106,6 +106,15 @@ def simplified_meshes(robot: RobotModel, cell: float = MESH_CELL_M):
     return spec
 
 
+def require_mp4_encoder(out: Path) -> None:
+    """VideoError unless imageio can write `out` as MP4: without imageio-ffmpeg it falls back to a plugin
+    that writes no MP4 (seen: a TIFF named .mp4)."""
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError as e:
+        raise VideoError(f"writing {out.name} needs an MP4 encoder: pip install imageio-ffmpeg") from e
+
+
 class VideoRenderer:
     """One offscreen renderer of a robot, for every frame of every video it writes: creating one compiles the
     model, uploads its meshes and opens a GL context. Set for speed on CPU rasterisers (OSMesa): meshes
@@ -154,10 +163,7 @@ class VideoRenderer:
 
         from ufo_core.progress import progress_bar
 
-        try:  # without it imageio falls back to a plugin that writes no MP4 (seen: a TIFF named .mp4)
-            import imageio_ffmpeg  # noqa: F401
-        except ImportError as e:
-            raise VideoError(f"writing {out.name} needs an MP4 encoder: pip install imageio-ffmpeg") from e
+        require_mp4_encoder(out)
         panels = [np.asarray(q) for q in (qpos if isinstance(qpos, list) else [qpos])]
         if len({p.shape[0] for p in panels}) != 1:
             raise ValueError(f"side-by-side trajectories must have equal length, got {[p.shape[0] for p in panels]}")
@@ -187,5 +193,6 @@ def render_qpos(robot: RobotModel, qpos: np.ndarray | list[np.ndarray], out: Pat
                 width: int = 480, height: int = 360, **camera: float) -> Path:
     """Render one video (`VideoRenderer.write`) with a renderer of its own; returns the MP4 path. `camera`:
     distance, azimuth, elevation."""
+    require_mp4_encoder(out)  # before the seconds of set-up
     with VideoRenderer(robot, width=width, height=height, **camera) as renderer:
         return renderer.write(qpos, out, fps=fps)

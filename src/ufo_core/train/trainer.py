@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -274,8 +275,9 @@ class Trainer:
         return exact
 
     # ------------------------------------------------------------------ loop
-    def run(self, *, on_row=None) -> list[dict[str, float]]:
-        """Train until `train.env_steps`; returns the metric rows written by this call."""
+    def run(self, *, on_row=None, on_step: Callable[[int, int], None] | None = None) -> list[dict[str, float]]:
+        """Train until `train.env_steps`; returns the metric rows written by this call. `on_step(env_steps,
+        updates)` follows every vector step (a progress bar)."""
         t, env, dev, main = self.cfg.train, self.env, self.device, self.dist.is_main
         held = [n for n in RUN_MARKERS if (self.run_dir / n).exists()]
         if self.dist.any_true(main and self.obs is None and bool(held)):  # rank 0 decides, all ranks raise
@@ -309,6 +311,8 @@ class Trainer:
                 self._collect()
                 after = self.progress.env_steps
                 self._update(before, after)
+                if on_step:
+                    on_step(after, self.progress.updates)
                 # The budget is checked after every vector step (one scalar collective when several ranks
                 # train), so a run stops within one iteration of it, with a last row and a checkpoint.
                 out_of_time = deadline is not None and self.dist.any_true(time.perf_counter() > deadline)
