@@ -17,8 +17,7 @@ install: $(BIN)/ufo
 
 quickstart: $(BIN)/ufo
 	rm -rf runs/quickstart  # afresh each time: `ufo train` refuses a folder that holds a run
-	$(BIN)/ufo train --algo fb --robot g1 --preset tiny --out runs/quickstart
-	$(BIN)/ufo eval runs/quickstart --videos 1
+	$(BIN)/ufo quickstart  # = ufo train --algo fb --robot g1 --preset tiny --out runs/quickstart, then ufo eval
 
 test: $(BIN)/ufo
 	$(BIN)/python -m pytest -q

@@ -20,8 +20,8 @@ def _ufo(*args: str, cwd: Path, cache: Path) -> subprocess.CompletedProcess:
                           text=True, timeout=300)
 
 
-def test_quickstart_writes_a_report_of_the_synthetic_default(tmp_path):
-    result = _ufo("quickstart", "--out", "run", cwd=tmp_path, cache=tmp_path / "cache")
+def test_data_report_of_the_synthetic_default(tmp_path):
+    result = _ufo("data", "report", "--out", "run", cwd=tmp_path, cache=tmp_path / "cache")
     assert result.returncode == 0, result.stderr
     assert "mujoco 4.0.1" in result.stderr  # the simulator stack is printed at start-up
     report = json.loads((tmp_path / "run" / "motion_report.json").read_text())
@@ -34,7 +34,7 @@ def test_quickstart_writes_a_report_of_the_synthetic_default(tmp_path):
 
 
 @pytest.mark.skipif(not LAFAN.is_dir(), reason="needs ../shared/data/motions")
-def test_import_then_quickstart_on_the_manifest(tmp_path):
+def test_import_then_report_the_manifest(tmp_path):
     data = tmp_path / "data"
     data.mkdir()
     for name in ("walk1_subject1.csv", "run1_subject2.csv"):
@@ -46,7 +46,7 @@ def test_import_then_quickstart_on_the_manifest(tmp_path):
     assert [c["name"] for c in manifest["clips"]] == ["run1_subject2", "walk1_subject1"]
     assert all(len(c["sha256"]) == 64 for c in manifest["clips"])
     assert "walk1_subject1" in (tmp_path / "rep" / "motion_report.md").read_text()
-    result = _ufo("quickstart", "--manifest", "m.yaml", "--out", "run", cwd=tmp_path, cache=tmp_path / "cache")
+    result = _ufo("data", "report", "--manifest", "m.yaml", "--out", "run", cwd=tmp_path, cache=tmp_path / "cache")
     assert result.returncode == 0, result.stderr
     assert "2 clips on g1" in result.stdout
 
@@ -57,3 +57,16 @@ def test_bad_input_is_one_line_not_a_traceback(tmp_path):
     result = _ufo("data", "inspect", str(bad), "--robot", "g1", "--fps", "30", cwd=tmp_path, cache=tmp_path / "c")
     assert result.returncode == 2
     assert "bad.csv" in result.stderr and "36" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_quickstart_runs_the_train_then_eval_commands_and_stops_at_the_first_failure(tmp_path):
+    """`ufo quickstart` is `make quickstart`'s job (train, then evaluate), not a data report: into a folder
+    that already holds a run it shows the `ufo train` line it runs, passes on its refusal and exit code,
+    and never reaches `ufo eval`."""
+    (tmp_path / "runs" / "quickstart").mkdir(parents=True)
+    (tmp_path / "runs" / "quickstart" / "config.yaml").write_text("algo: fb\n")
+    result = _ufo("quickstart", cwd=tmp_path, cache=tmp_path / "cache")
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert "$ ufo train --algo fb --robot g1 --preset tiny --out runs/quickstart" in result.stdout
+    assert "already holds a run" in " ".join(result.stderr.split())
+    assert "$ ufo eval" not in result.stdout

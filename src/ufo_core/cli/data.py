@@ -1,4 +1,5 @@
-"""`ufo data …`: inspect motion files, import them into a manifest and cache, fetch public datasets."""
+"""`ufo data …`: inspect motion files, import them into a manifest and cache, report a motion set, fetch
+public datasets."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from ufo_core.errors import ConfigError, MotionDataError
 if TYPE_CHECKING:
     from ufo_core.motion.manifest import DatasetEntry
 
-app = typer.Typer(help="Motion data: inspect, import, fetch, retarget, check.", no_args_is_help=True)
+app = typer.Typer(help="Motion data: inspect, import, report, fetch, retarget, check.", no_args_is_help=True)
 
 
 @app.command("inspect")
@@ -103,6 +104,35 @@ def import_(sources: list[str] = typer.Argument(None, help="Files, folders or gl
     if report is not None:
         paths = write_report(library, report, title=f"Motion import for {robot}")
         console.print(f"report: {paths['markdown']}")
+
+
+@app.command("report")
+@friendly
+def report(robot: str = typer.Option("g1", help="Registered robot."),
+           manifest: Path = typer.Option(None, help="Use this data manifest instead of the synthetic default."),
+           out: Path = typer.Option(Path("runs/motion-report"), help="Output folder."),
+           control_hz: float = typer.Option(50.0)) -> None:
+    """Import a motion set on a robot (default: its synthesised motions, no data needed) through the pipeline
+    real data takes, and write a report of it (Markdown, JSON, plot): what the agents would train on."""
+    from ufo_core.motion.cache import MotionCache
+    from ufo_core.motion.library import MotionLibrary
+    from ufo_core.motion.manifest import DatasetEntry, Manifest
+    from ufo_core.motion.report import write_report
+
+    model = load_robot(robot)
+    if manifest is None:
+        library = MotionLibrary.synthetic(model, control_hz)
+        title = f"Default (synthetic) motion set on {robot}"
+        datasets = [DatasetEntry(name="synthetic", paths=["<synthesized>"])]
+    else:
+        spec, base = Manifest.read(manifest)
+        library = MotionLibrary.from_manifest(spec, base, model, cache=MotionCache())
+        title = f"Motion set {manifest} on {robot}"
+        datasets = spec.datasets
+    out.mkdir(parents=True, exist_ok=True)
+    library.manifest(datasets).write(out / "manifest.yaml")
+    paths = write_report(library, out, title=title)
+    console.print(f"{len(library.clips)} clips on {robot}; report: {paths['markdown']} (plot {paths['plot']})")
 
 
 @app.command("fetch")

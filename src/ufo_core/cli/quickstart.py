@@ -1,42 +1,37 @@
-"""`ufo quickstart`: the data half of the quickstart, which needs no data and no training.
+"""`ufo quickstart`: what `make quickstart` runs, the main job on the embedded default in minutes on a CPU.
 
-It builds the default motion set for a robot (synthesised, clearly labelled, or a manifest you give), imports
-it through the same pipeline as real data and writes a report, so a new user sees what the agents will train
-on. The training half is `make quickstart` (`ufo train --preset tiny`, then `ufo eval`), which writes
-runs/quickstart; this command writes elsewhere by default so the two never mix in one folder.
+A short FB training run (tiny preset) of the G1 on its synthesised motions, then its zero-shot evaluation
+with one video: `ufo train --algo fb --robot g1 --preset tiny --out runs/quickstart`, then `ufo eval
+runs/quickstart --videos 1`. Each runs as its own process, exactly as typed, so what a user sees here is what
+those commands do. (The motion-set report that this command used to write is `ufo data report`.)
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import typer
 
-from ufo_core.cli.common import console, friendly, load_robot
+from ufo_core.cli.common import console
+
+#: Where the quickstart's run goes (`make quickstart` clears it first).
+QUICKSTART_RUN = Path("runs/quickstart")
 
 
-@friendly
-def quickstart(robot: str = typer.Option("g1", help="Registered robot."),
-               manifest: Path = typer.Option(None, help="Use this data manifest instead of the synthetic default."),
-               out: Path = typer.Option(Path("runs/motion-report"), help="Output folder."),
-               control_hz: float = typer.Option(50.0)) -> None:
-    """Import and inspect the default motion set on a robot and write a report (Markdown, JSON, plot)."""
-    from ufo_core.motion.cache import MotionCache
-    from ufo_core.motion.library import MotionLibrary
-    from ufo_core.motion.manifest import DatasetEntry, Manifest
-    from ufo_core.motion.report import write_report
+def quickstart_commands(out: Path) -> list[list[str]]:
+    """The `ufo` commands of the quickstart, in order."""
+    return [["train", "--algo", "fb", "--robot", "g1", "--preset", "tiny", "--out", str(out)],
+            ["eval", str(out), "--videos", "1"]]
 
-    model = load_robot(robot)
-    if manifest is None:
-        library = MotionLibrary.synthetic(model, control_hz)
-        title = f"Default (synthetic) motion set on {robot}"
-        datasets = [DatasetEntry(name="synthetic", paths=["<synthesized>"])]
-    else:
-        spec, base = Manifest.read(manifest)
-        library = MotionLibrary.from_manifest(spec, base, model, cache=MotionCache())
-        title = f"Motion set {manifest} on {robot}"
-        datasets = spec.datasets
-    out.mkdir(parents=True, exist_ok=True)
-    library.manifest(datasets).write(out / "manifest.yaml")
-    paths = write_report(library, out, title=title)
-    console.print(f"{len(library.clips)} clips on {robot}; report: {paths['markdown']} (plot {paths['plot']})")
+
+def quickstart(out: Path = typer.Option(QUICKSTART_RUN, help="Run folder; it must not hold a run yet.")) -> None:
+    """Train FB on the G1 for 20k env steps (tiny preset, synthesised motions, CPU) and evaluate it against
+    an untrained and a stand-still policy, with one video: the whole pipeline in minutes. Runs `ufo train`,
+    then `ufo eval`, as `make quickstart` does."""
+    for args in quickstart_commands(out):
+        console.print(f"[bold]$ ufo {' '.join(args)}[/]", highlight=False)
+        code = subprocess.run([sys.executable, "-m", "ufo_core", *args]).returncode
+        if code:
+            raise typer.Exit(code)
