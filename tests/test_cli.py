@@ -11,6 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tests.shared_data import shared_reason
+
 LAFAN = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "motions" / "lafan1_g1"
 
 
@@ -33,7 +35,7 @@ def test_data_report_of_the_synthetic_default(tmp_path):
     assert manifest["format"] == "manifest" and len(manifest["clips"]) == 6
 
 
-@pytest.mark.skipif(not LAFAN.is_dir(), reason="needs ../shared/data/motions")
+@pytest.mark.skipif(not LAFAN.is_dir(), reason=shared_reason("real LAFAN1 G1 clips", "data/motions/lafan1_g1"))
 def test_import_then_report_the_manifest(tmp_path):
     data = tmp_path / "data"
     data.mkdir()

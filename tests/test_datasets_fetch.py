@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.shared_data import shared_reason
 from ufo_core.errors import UfoError
 from ufo_core.motion.datasets import (
     CATALOG_PATH,
@@ -31,7 +32,8 @@ from ufo_core.motion.datasets import (
 
 #: The offline copy of the real data, next to the repo (tests run from the repo root).
 SHARED_MOTIONS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "motions"
-needs_shared = pytest.mark.skipif(not SHARED_MOTIONS.is_dir(), reason="no ../shared/data/motions copy")
+needs_shared = pytest.mark.skipif(not SHARED_MOTIONS.is_dir(),
+                                  reason=shared_reason("the real datasets", "data/motions"))
 
 #: Source URL for tests that must fail (or use a mirror) before any request; port 9 is "discard".
 UNUSED_URL = "http://127.0.0.1:9"

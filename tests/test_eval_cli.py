@@ -26,6 +26,7 @@ import torch
 import yaml
 from typer.testing import CliRunner, Result
 
+from tests.shared_data import shared_reason
 from ufo_core.cli.main import app
 from ufo_core.eval.goals import load_goals, save_goals
 from ufo_core.robot import simplify
@@ -34,7 +35,8 @@ from ufo_core.sim.video import offscreen_platform
 MOTIONS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "motions"
 LAFAN = MOTIONS / "lafan1_g1"
 needs_lafan = pytest.mark.skipif(not (LAFAN / "walk1_subject1.csv").is_file() or
-                                 not (LAFAN / "dance1_subject1.csv").is_file(), reason="needs ../shared LAFAN1 G1")
+                                 not (LAFAN / "dance1_subject1.csv").is_file(),
+                                 reason=shared_reason("real LAFAN1 G1 clips", "data/motions/lafan1_g1"))
 needs_gl = pytest.mark.skipif(offscreen_platform() is None and "MUJOCO_GL" not in os.environ,
                               reason="no offscreen OpenGL (apt-get install libosmesa6 or libegl1) and no MUJOCO_GL")
 

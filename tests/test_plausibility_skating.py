@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.shared_data import shared_reason
 from ufo_core.motion.clip import MotionClip
 from ufo_core.motion.plausibility import Thresholds, foot_contacts, measure, skating
 from ufo_core.motion.readers import CsvSource
@@ -95,7 +96,7 @@ def test_gliding_above_the_ground_and_brief_touches_are_not_stance(robot: RobotM
     assert not touch.stance.any()
 
 
-@pytest.mark.skipif(not WALK.is_file(), reason="needs ../shared LAFAN1 G1")
+@pytest.mark.skipif(not WALK.is_file(), reason=shared_reason("real LAFAN1 G1 clips", "data/motions/lafan1_g1"))
 def test_recorded_lafan1_walk_skates_little(robot: RobotModel):
     """The whole LAFAN1 G1 walk1_subject1 (7,840 frames): its planted feet slide at 0.073 m/s on average and
     0.152 m/s at the 95th percentile (measured when this test was written), far under swing speeds (1–2.7 m/s

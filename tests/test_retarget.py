@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.shared_data import shared_reason
 from ufo_core.motion.clip import MotionClip
 from ufo_core.motion.plausibility import Thresholds, measure
 from ufo_core.motion.readers import CsvSource
@@ -39,8 +40,9 @@ from ufo_core.robot.model import RobotModel
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 LAFAN = SHARED / "data" / "motions" / "lafan1_g1"
 K1_MJCF = SHARED / "robots" / "booster_k1" / "K1_22dof.xml"
-needs_lafan = pytest.mark.skipif(not (LAFAN / "walk1_subject1.csv").is_file(), reason="needs ../shared LAFAN1 G1")
-needs_k1 = pytest.mark.skipif(not K1_MJCF.is_file(), reason="needs the Booster K1 model in ../shared/robots")
+needs_lafan = pytest.mark.skipif(not (LAFAN / "walk1_subject1.csv").is_file(),
+                                 reason=shared_reason("real LAFAN1 G1 clips", "data/motions/lafan1_g1"))
+needs_k1 = pytest.mark.skipif(not K1_MJCF.is_file(), reason=shared_reason("the Booster K1 model", "robots/booster_k1"))
 #: (clip, first frame, frames) of the real slices: a walk and a run, 3 s each at 30 fps.
 SLICES = (("walk1_subject1", 1000, 90), ("run1_subject2", 2000, 90))
 

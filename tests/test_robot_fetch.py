@@ -10,6 +10,7 @@ from pathlib import Path
 import mujoco
 import pytest
 
+from tests.shared_data import shared_reason
 from ufo_core.download import ChecksumMismatchError, DownloadError, FetchError, OfflineError
 from ufo_core.robot.fetch import (
     METADATA_NAME,
@@ -22,7 +23,8 @@ from ufo_core.robot.fetch import (
 
 #: The Booster K1 model shared with this workspace (BSD-3-Clause, Booster Robotics), next to the repo.
 SHARED_K1 = Path(__file__).resolve().parents[1].parent / "shared" / "robots" / "booster_k1"
-needs_k1 = pytest.mark.skipif(not (SHARED_K1 / "K1_22dof.xml").is_file(), reason="no shared Booster K1 model")
+needs_k1 = pytest.mark.skipif(not (SHARED_K1 / "K1_22dof.xml").is_file(),
+                              reason=shared_reason("the Booster K1 model", "robots/booster_k1"))
 
 #: A tiny robot: an MJCF whose one mesh lives in a subfolder, as manufacturers lay their models out.
 TINY_MJCF = b"""<mujoco>

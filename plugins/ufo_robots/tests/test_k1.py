@@ -29,7 +29,8 @@ from ufo_core.sim.model_builder import build_sim_model
 SHARED = Path(__file__).resolve().parents[3].parent / "shared"
 K1_DIR = SHARED / "robots" / "booster_k1"
 K1_CLIP = SHARED / "data" / "motions" / "mimickit_k1" / "k1_roundkick_mix_aligned_clamp.pkl"
-needs_k1 = pytest.mark.skipif(not (K1_DIR / "K1_22dof.xml").is_file(), reason="no shared Booster K1 model")
+needs_k1 = pytest.mark.skipif(not (K1_DIR / "K1_22dof.xml").is_file(), reason="needs the Booster K1 model in "
+                              "../shared/robots/booster_k1 (README.md, Tests)")
 pytestmark = needs_k1
 MM = 1e-3
 # Column order of the clip (MimicKit's K1_serial.xml): the XML's joints without the leading A / AA.
@@ -98,7 +99,8 @@ def test_training_model_has_no_mesh_colliders_and_steps(k1):
     assert np.all(np.isfinite(d.qpos))
 
 
-@pytest.mark.skipif(not K1_CLIP.is_file(), reason="no shared MimicKit K1 clip")
+@pytest.mark.skipif(not K1_CLIP.is_file(), reason="needs the MimicKit K1 clip in "
+                    "../shared/data/motions/mimickit_k1 (README.md, Tests)")
 def test_mimickit_clip_imports_in_xml_order_with_feet_near_the_ground(k1):
     _, _, (imported,) = import_file(K1_CLIP, k1, source=PickleSource(), fps=None, control_hz=50.0, cache=None)
     report = imported.report
