@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import typer
@@ -30,8 +31,16 @@ def quickstart(out: Path = typer.Option(QUICKSTART_RUN, help="Run folder; it mus
     """Train FB on the G1 for 20k env steps (tiny preset, synthesised motions, CPU) and evaluate it against
     an untrained and a stand-still policy, with one video: the whole pipeline in minutes. Runs `ufo train`,
     then `ufo eval`, as `make quickstart` does."""
+    walls = []
     for args in quickstart_commands(out):
         console.print(f"[bold]$ ufo {' '.join(args)}[/]", highlight=False)
+        started = time.monotonic()
         code = subprocess.run([sys.executable, "-m", "ufo_core", *args]).returncode
         if code:
             raise typer.Exit(code)
+        walls.append(f"ufo {args[0]} {_minutes(time.monotonic() - started)}")
+    console.print(f"quickstart done in {', '.join(walls)}: {out}/eval/ holds the report", highlight=False)
+
+
+def _minutes(seconds: float) -> str:
+    return f"{int(seconds // 60)}:{int(seconds % 60):02d}"
