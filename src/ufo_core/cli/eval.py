@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 
 from ufo_core.cli.common import console, friendly
+from ufo_core.progress import print_row
 
 SUITE_HELP = "tracking | goal | reward | all (reward needs an agent with reward prompting, e.g. fb)."
 
@@ -120,24 +121,24 @@ def evaluate(
                 results["tracking"] = [result]
                 for name, p in result["policies"].items():
                     s = p["summary"]
-                    console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
-                                  f"{s['falls']}/{s['clips']} falls, time to fall {s['time_to_fall_s']['mean']:.2f} s, "
-                                  f"upright {100 * s['upright_share']['mean']:.0f} % ({p['seconds']:.1f} s)")
+                    print_row(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
+                              f"{s['falls']}/{s['clips']} falls, time to fall {s['time_to_fall_s']['mean']:.2f} s, "
+                              f"upright {100 * s['upright_share']['mean']:.0f} % ({p['seconds']:.1f} s)")
                 _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
         if "goal" in suites:
             with _wall_time("goal"):
                 results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out, own_data=data is None))
                 for name, p in results["goal"]["policies"].items():
                     s = p["summary"]
-                    console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
-                                  f"{s['reached']}/{s['goals']} reached upright ({s['reached_joints_only']} by the "
-                                  f"joints alone), {s['falls']} falls ({p['seconds']:.1f} s)")
+                    print_row(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
+                              f"{s['reached']}/{s['goals']} reached upright ({s['reached_joints_only']} by the "
+                              f"joints alone), {s['falls']} falls ({p['seconds']:.1f} s)")
         if "reward" in suites:
             with _wall_time("reward"):
                 results["reward"], _ = evaluator.reward()
                 for name, p in results["reward"].get("policies", {}).items():
-                    console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f}, "
-                                  f"{p['posture']['falls']}/{p['posture']['episodes']} falls ({p['seconds']:.1f} s)")
+                    print_row(f"reward   {name:>12}: mean return {p['mean_return']:.1f}, "
+                              f"{p['posture']['falls']}/{p['posture']['episodes']} falls ({p['seconds']:.1f} s)")
                 if "skipped" in results["reward"]:
                     console.print(f"[yellow]reward suite skipped: {results['reward']['skipped']}[/]")
         header = {"run": str(run), "algorithm": trained.cfg.algo, "robot": trained.cfg.robot,

@@ -17,7 +17,9 @@ import numpy as np
 from ufo_core.atomic import atomic_output
 from ufo_core.errors import UfoError
 
-if TYPE_CHECKING:  # importing the robot model imports mujoco, which must wait for choose_gl()
+if TYPE_CHECKING:  # importing mujoco (the robot model does too) must wait for choose_gl()
+    import mujoco
+
     from ufo_core.robot.model import RobotModel
 
 
@@ -81,7 +83,7 @@ def cluster_vertices(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     return merged, f[np.sort(first)]
 
 
-def simplified_meshes(robot: RobotModel, cell: float = MESH_CELL_M):
+def simplified_meshes(robot: RobotModel, cell: float = MESH_CELL_M) -> mujoco.MjSpec:
     """The robot's MJCF as an MjSpec whose meshes are clustered to `cell` (`cluster_vertices`), for offscreen
     renders. The compiled model's vertices sit in each mesh's inertial frame; they are mapped back to the
     file's frame (mesh_quat, mesh_pos) so that the geoms' placements in the MJCF stay right."""
