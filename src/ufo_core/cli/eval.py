@@ -36,7 +36,6 @@ def _goals(trained, run: Path, goals_file: Path | None, out: Path, *, own_data: 
     """The run's goal poses: a given file, else `<run>/goals.json`, else picked now by the documented rule
     from the training clips and stored there, so that every later evaluation uses the same poses. Goals picked
     from other data (`--data`) go only to the output folder: they are not the run's."""
-    from rich.markup import escape
 
     from ufo_core.errors import UfoError
     from ufo_core.eval.goals import GoalSelection, load_goals, save_goals, select_goals, stable_frames
@@ -56,8 +55,11 @@ def _goals(trained, run: Path, goals_file: Path | None, out: Path, *, own_data: 
         if still == 0:
             raise UfoError(f"{e} No frame of the run's training clips is still enough for a goal pose: pass "
                            "poses with --goals FILE, or evaluate --suite tracking (or reward)") from None
+        asked = selection
         selection = selection.model_copy(update={"count": min(selection.count, still), "max_per_clip": None})
-        console.print(f"[yellow]{escape(str(e))} Using {selection.count} goals, with no per-clip cap.[/]")
+        # expected with few clips (the synthetic default): a note, not a warning with nothing to do
+        console.print(f"[dim]goal poses: {selection.count}, with no per-clip cap: the run's {len(clips)} training "
+                      f"clips give fewer than {asked.count} at {asked.max_per_clip} a clip[/]")
         goals = select_goals(clips, selection)
     save_goals(stored, goals, selection)
     save_goals(out / "goals.json", goals, selection)
