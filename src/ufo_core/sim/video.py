@@ -105,7 +105,22 @@ def simplified_meshes(robot: RobotModel, cell: float = MESH_CELL_M) -> mujoco.Mj
         mesh.file, mesh.scale = "", [1.0, 1.0, 1.0]
         mesh.uservert, mesh.userface = merged.ravel().tolist(), faces.ravel().tolist()
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL  # a clustered surface need not be closed
+    if not any(g.type == mujoco.mjtGeom.mjGEOM_PLANE for g in spec.worldbody.geoms):
+        _add_checker_floor(spec)
     return spec
+
+
+def _add_checker_floor(spec: mujoco.MjSpec) -> None:
+    """A checkered floor (0.5 m squares): with shadows off, it is what shows how the robot moves over the
+    ground and whether it lies on it. A texture costs a CPU rasteriser next to nothing; triangles cost it."""
+    import mujoco
+
+    texture = spec.add_texture(name="ufo_floor", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                               builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=64, height=64)
+    texture.rgb1, texture.rgb2 = [0.32, 0.36, 0.42], [0.22, 0.25, 0.3]
+    material = spec.add_material(name="ufo_floor", texrepeat=[1.0, 1.0])
+    material.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "ufo_floor"
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], material="ufo_floor")
 
 
 def require_mp4_encoder(out: Path) -> None:
