@@ -133,9 +133,9 @@ def test_clustered_meshes_keep_the_robots_shape_with_far_fewer_triangles():
             i = model.geom_dataid[g]
             vertices = model.mesh_vert[model.mesh_vertadr[i]:model.mesh_vertadr[i] + model.mesh_vertnum[i]]
             world = data.geom_xpos[g] + vertices @ data.geom_xmat[g].reshape(3, 3).T
-            box[g] = np.concatenate([world.min(0), world.max(0)])
+            box[int(model.geom_bodyid[g]), int(i)] = np.concatenate([world.min(0), world.max(0)])  # by body, mesh
         boxes.append(box)
-    assert boxes[0].keys() == boxes[1].keys() and len(boxes[0]) > 30
+    assert boxes[0].keys() == boxes[1].keys() and len(boxes[0]) > 30  # the render model adds a floor geom
     worst = max(np.abs(boxes[0][g] - boxes[1][g]).max() for g in boxes[0])
     assert worst < MESH_CELL_M
 
