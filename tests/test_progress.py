@@ -9,7 +9,8 @@ import re
 import subprocess
 import sys
 
-#: A bar of 3 items with a rate text, then a row longer than 80 columns.
+#: A bar of 3 items with a rate text and, inside it, another (training's training-time evaluation runs
+#: episodes, which have their own bar), then a row longer than 80 columns.
 SCRIPT = """
 import time
 from ufo_core.progress import print_row, progress_bar
@@ -17,6 +18,8 @@ with progress_bar("demo", 3, unit="frames", rate=lambda: "7.0 updates/s") as adv
     for _ in range(3):
         time.sleep(0.15)
         advance(1)
+    with progress_bar("inner", 1, unit="steps") as inner:
+        inner(1)
 print_row("row " + "x" * 150)
 """
 
@@ -48,6 +51,6 @@ def test_terminal_gets_a_bar_with_count_eta_and_rate() -> None:
     assert process.wait(timeout=60) == 0
     os.close(leader)
     text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", b"".join(chunks).decode(errors="replace"))  # no ANSI codes
-    assert "demo" in text and "3/3" in text and "ETA" in text and "7.0 updates/s" in text
+    assert "demo" in text and "3/3" in text and "ETA" in text and "7.0 updates/s" in text and "inner" in text
     rows = [line.strip() for line in text.splitlines() if "row x" in line]
     assert len(rows) == 1 and rows[0].endswith("…") and len(rows[0]) <= 80  # cut at the terminal's width
