@@ -36,8 +36,9 @@ def test_piped_output_has_no_bar_and_rows_on_one_line() -> None:
 
 def test_terminal_gets_a_bar_with_count_eta_and_rate() -> None:
     leader, follower = pty.openpty()
-    process = subprocess.Popen([sys.executable, "-c", SCRIPT], stdin=follower, stdout=follower, stderr=follower,
-                               env=_env())
+    process = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT], stdin=follower, stdout=follower, stderr=follower, env=_env()
+    )
     os.close(follower)
     chunks = []
     while True:
