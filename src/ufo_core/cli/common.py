@@ -13,8 +13,8 @@ from rich.console import Console
 from rich.markup import escape
 
 from ufo_core.errors import NO_SPACE, UfoError
+from ufo_core.progress import console  # noqa: F401  (one console for rows and progress bars)
 
-console = Console()
 err_console = Console(stderr=True)
 
 #: set (to anything but "" or "0") for the traceback behind an error line, as `ufo --debug` asks
@@ -35,7 +35,8 @@ def _fail(message: str) -> typer.Exit:
     if debugging():
         traceback.print_exc()
     # the message is text, not markup: a path or a library's "[/file.cc:78]" must print as it is
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, markup=True)
+    # soft_wrap: the terminal wraps long lines, so a URL or a command in the message copies whole
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, markup=True, soft_wrap=True)
     return typer.Exit(2)
 
 

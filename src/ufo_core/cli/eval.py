@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 
 from ufo_core.cli.common import console, friendly
+from ufo_core.progress import print_row
 
 SUITE_HELP = "tracking | goal | reward | all (reward needs an agent with reward prompting, e.g. fb)."
 
@@ -35,7 +36,6 @@ def _goals(trained, run: Path, goals_file: Path | None, out: Path, *, own_data: 
     """The run's goal poses: a given file, else `<run>/goals.json`, else picked now by the documented rule
     from the training clips and stored there, so that every later evaluation uses the same poses. Goals picked
     from other data (`--data`) go only to the output folder: they are not the run's."""
-    from rich.markup import escape
 
     from ufo_core.errors import UfoError
     from ufo_core.eval.goals import GoalSelection, load_goals, save_goals, select_goals, stable_frames
@@ -55,8 +55,11 @@ def _goals(trained, run: Path, goals_file: Path | None, out: Path, *, own_data: 
         if still == 0:
             raise UfoError(f"{e} No frame of the run's training clips is still enough for a goal pose: pass "
                            "poses with --goals FILE, or evaluate --suite tracking (or reward)") from None
+        asked = selection
         selection = selection.model_copy(update={"count": min(selection.count, still), "max_per_clip": None})
-        console.print(f"[yellow]{escape(str(e))} Using {selection.count} goals, with no per-clip cap.[/]")
+        # expected with few clips (the synthetic default): a note, not a warning with nothing to do
+        console.print(f"[dim]goal poses: {selection.count}, with no per-clip cap: the run's {len(clips)} training "
+                      f"clips give fewer than {asked.count} at {asked.max_per_clip} a clip[/]")
         goals = select_goals(clips, selection)
     save_goals(stored, goals, selection)
     save_goals(out / "goals.json", goals, selection)
@@ -120,24 +123,24 @@ def evaluate(
                 results["tracking"] = [result]
                 for name, p in result["policies"].items():
                     s = p["summary"]
-                    console.print(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
-                                  f"{s['falls']}/{s['clips']} falls, time to fall {s['time_to_fall_s']['mean']:.2f} s, "
-                                  f"upright {100 * s['upright_share']['mean']:.0f} % ({p['seconds']:.1f} s)")
+                    print_row(f"tracking {name:>12}: MAE {s['mae']['mean']:.4f} rad, EMD {s['emd']['mean']:.3f}, "
+                              f"{s['falls']}/{s['clips']} falls, time to fall {s['time_to_fall_s']['mean']:.2f} s, "
+                              f"upright {100 * s['upright_share']['mean']:.0f} % ({p['seconds']:.1f} s)")
                 _videos(trained.robot, recording, out, count=videos, fps=fps, prefix="tracking")
         if "goal" in suites:
             with _wall_time("goal"):
                 results["goal"], _ = evaluator.goal(_goals(trained, run, goals_file, out, own_data=data is None))
                 for name, p in results["goal"]["policies"].items():
                     s = p["summary"]
-                    console.print(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
-                                  f"{s['reached']}/{s['goals']} reached upright ({s['reached_joints_only']} by the "
-                                  f"joints alone), {s['falls']} falls ({p['seconds']:.1f} s)")
+                    print_row(f"goal     {name:>12}: final MAE {s['final_mae']['mean']:.4f} rad, "
+                              f"{s['reached']}/{s['goals']} reached upright ({s['reached_joints_only']} by the "
+                              f"joints alone), {s['falls']} falls ({p['seconds']:.1f} s)")
         if "reward" in suites:
             with _wall_time("reward"):
                 results["reward"], _ = evaluator.reward()
                 for name, p in results["reward"].get("policies", {}).items():
-                    console.print(f"reward   {name:>12}: mean return {p['mean_return']:.1f}, "
-                                  f"{p['posture']['falls']}/{p['posture']['episodes']} falls ({p['seconds']:.1f} s)")
+                    print_row(f"reward   {name:>12}: mean return {p['mean_return']:.1f}, "
+                              f"{p['posture']['falls']}/{p['posture']['episodes']} falls ({p['seconds']:.1f} s)")
                 if "skipped" in results["reward"]:
                     console.print(f"[yellow]reward suite skipped: {results['reward']['skipped']}[/]")
         header = {"run": str(run), "algorithm": trained.cfg.algo, "robot": trained.cfg.robot,

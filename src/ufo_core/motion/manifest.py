@@ -22,6 +22,10 @@ from ufo_core.motion.validate import MAX_FPS, MIN_FPS
 
 #: Mixture weights are relative; the cap keeps their sum finite (1e308 + 1e308 is inf, and inf / inf NaN).
 MAX_WEIGHT = 1e6
+#: What to do with a motion file (or anything else) given where a manifest belongs (`--data`, `--manifest`).
+_NOT_A_MANIFEST = ("{path} is not a manifest: to train or evaluate on motion files, import them first, "
+                   "e.g. `ufo data import mine={path} --robot g1 --fps 30 --out manifest.yaml` (--fps for files "
+                   "that state no rate), then pass manifest.yaml")
 
 
 class DatasetEntry(StrictModel):
@@ -133,12 +137,15 @@ class Manifest(StrictModel):
     def read(cls, path: str | Path) -> tuple[Manifest, Path]:
         """Load and version-check; returns the manifest and the folder its paths are relative to."""
         path = Path(path)
+        if path.name.lower().endswith(motion_suffixes()):
+            raise ConfigError(_NOT_A_MANIFEST.format(path=path), source=path)
         try:
             data = strict_yaml.load(path.read_text(), path)
         except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
             raise ConfigError(f"cannot read manifest: {exc}", source=path) from None
         if not isinstance(data, dict):
-            raise ConfigError("a manifest is a YAML mapping", source=path)
+            raise ConfigError(f"a manifest is a YAML mapping of datasets; {_NOT_A_MANIFEST.format(path=path)}",
+                              source=path)
         data.setdefault("format", "manifest")
         data.setdefault("format_version", formats.FORMAT_VERSIONS["manifest"])
         formats.check("manifest", data, path)
