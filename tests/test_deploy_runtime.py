@@ -68,6 +68,7 @@ E2E_TOL = 1e-6  # rad / m: lockstep and in-process differ in no computation, onl
 TIMING = Timing(timeout_s=0.2, max_age_s=0.1)
 SLACK_S = 0.5
 RECOVER_S = 3.0
+RAMP_S = 0.3  # fault tests: a short ramp, so that recovery (through RAMP) stays within RECOVER_S
 
 
 def free_graph() -> Graph:
@@ -195,12 +196,13 @@ def test_end_to_end_lockstep_matches_in_process_rollout(setup):
 
 
 def test_end_to_end_real_time_rates_and_latency(setup):
-    """10 s in real time: rates within ±10 % of 50 Hz on the median; latency percentiles reported."""
+    """10 s in real time: rates (counted over the last second) within ±10 % of 50 Hz; latency percentiles
+    reported; HOLD, then the ramp onto the policy's first target, then RUN."""
     graph = free_graph()
     cfg = DeployConfig(export=setup.export, model=setup.model, source=f"file:{setup.motion}", graph=graph,
-                       timing=TIMING, max_step=100.0, record=True, loop=True)
+                       timing=TIMING, max_step=100.0, record=True, loop=True, ramp_s=RAMP_S)
     nodes = build_nodes(cfg)
-    supervisor = Supervisor(graph)
+    supervisor = Supervisor(graph, cfg.control_key)
     try:
         with Runtime(nodes, processes=False):
             end = time.monotonic() + 10.0
@@ -210,7 +212,7 @@ def test_end_to_end_real_time_rates_and_latency(setup):
         supervisor.close()
     robot, limits = nodes[0], nodes[0].limits
     valid_sequence(robot.backend.received, limits)
-    assert robot.mode == Mode.RUN and [m for _, m in robot.modes] == [Mode.HOLD, Mode.RUN]
+    assert robot.mode == Mode.RUN and [m for _, m in robot.modes] == [Mode.HOLD, Mode.RAMP, Mode.RUN]
     assert robot.faults.count("robot: invalid") == 0 and robot.faults.count("robot: command timeout") == 0
     print("\nnode      input Hz   link latency p50/p99 ms   processing p50/p99 ms   faults")
     for name, status in supervisor.statuses.items():
@@ -219,7 +221,7 @@ def test_end_to_end_real_time_rates_and_latency(setup):
               f"          {proc['p50']:6.2f} / {proc['p99']:6.2f}        {status['faults']}")
     for name in ("robot", "policy", "encoder"):
         assert abs(supervisor.statuses[name]["rate_hz"] - 50.0) <= 5.0, (name, supervisor.statuses[name])
-    assert 45 * 9 <= len(robot.backend.received) <= 55 * 10
+    assert robot.backend.received[-1][1] is None  # the robot node damped as it stopped
 
 
 def test_goal_poses_end_to_end_in_lockstep(setup):
@@ -250,7 +252,8 @@ def test_goal_poses_end_to_end_in_lockstep(setup):
     spy.close(0)
     assert robot.step_index >= steps, "lockstep runtime too slow or stuck"
     assert all(n.faults.summary() == {} for n in nodes), [n.faults.summary() for n in nodes]
-    assert len(robot.backend.received) >= steps and all(t is not None for _, t in robot.backend.received)
+    received = robot.backend.received
+    assert len(received) >= steps and all(t is not None for _, t in received[:-1]) and received[-1][1] is None
     f32 = lambda x: np.asarray(x, dtype=np.float32).astype(np.float64)  # noqa: E731
     frames = goal_frames(*read_poses(goals, c), c.control.control_hz, hold)
     encode = FrameEncoder(c, DeployModel(setup.model, c), load_encoder(setup.export))
@@ -283,7 +286,7 @@ def test_teleop_stream_end_to_end_in_real_time(setup):
 
     graph = free_graph()
     cfg = DeployConfig(export=setup.export, model=setup.model, source=f"teleop:{address}", graph=graph,
-                       timing=TIMING, max_step=100.0, record=True)
+                       timing=TIMING, max_step=100.0, record=True, ramp_s=RAMP_S)
     nodes = build_nodes(cfg)
     robot, encoder = nodes[0], nodes[2]
     spy = context().socket(zmq.SUB)
@@ -310,7 +313,7 @@ def test_teleop_stream_end_to_end_in_real_time(setup):
     print(f"\nteleop: {len(relayed)} frames relayed in 3 s, encoder input {rate:.1f} Hz; damping "
           f"{1000 * (took if took is not None else np.inf):.0f} ms after the sender stopped")
     assert abs(rate - 50.0) <= 5.0 and len(relayed) >= 100
-    assert [m for _, m in robot.modes][:2] == [Mode.HOLD, Mode.RUN]
+    assert [m for _, m in robot.modes][:3] == [Mode.HOLD, Mode.RAMP, Mode.RUN]
     assert robot.faults.count("robot: invalid") == 0
     valid_sequence(robot.backend.received, robot.limits)
     velocities = np.array([m.arrays[3] for m in relayed[5:]])  # after the first frame (no previous: zero)
@@ -427,13 +430,13 @@ def loop(setup):
     policy_graph = Graph(**{**graph.__dict__, "command": free_graph().command})
     link = FaultyLink(policy_graph.command, graph.command)
     cfg = DeployConfig(export=setup.export, model=setup.model, source=f"file:{setup.motion}", graph=graph,
-                       timing=TIMING, max_step=100.0, record=True, loop=True)
+                       timing=TIMING, max_step=100.0, record=True, loop=True, ramp_s=RAMP_S)
     robot, _, encoder, source = build_nodes(cfg)
     flaky = FlakyPolicy(setup.export)
     policy = PolicyNode(policy_graph, TIMING, setup.contract, lambda: flaky, robot.limits)
     runtime = Runtime([robot, policy, encoder], processes=False)
     source_run = Runtime([source], processes=False)
-    supervisor = Supervisor(graph)
+    supervisor = Supervisor(graph, cfg.control_key)
     runtime.start()
     source_run.start()
     for node in (robot, policy, encoder, source):

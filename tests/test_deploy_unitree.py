@@ -194,10 +194,11 @@ def dds(setup):
     """The full graph over DDS, every node in its own process, the sim robot behind rt/lowcmd/rt/lowstate."""
     graph = free_graph()
     cfg = DeployConfig(export=setup.export, model=setup.model, source=f"file:{setup.motion}", graph=graph,
-                       timing=TIMING, max_step=100.0, loop=True, target="sim", transport="dds", dds_domain=DOMAIN)
+                       timing=TIMING, max_step=100.0, loop=True, target="sim", transport="dds", dds_domain=DOMAIN,
+                       ramp_s=0.3)
     nodes = build_nodes(cfg)
     assert isinstance(nodes[-1], DdsSimRobot)
-    supervisor = Supervisor(graph)
+    supervisor = Supervisor(graph, cfg.control_key)
     runtime = Runtime(nodes, processes=True)
     started = time.monotonic()
     runtime.start()

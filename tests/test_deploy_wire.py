@@ -11,7 +11,7 @@ import pytest
 
 from ufo_core.deploy.contract import RobotContract
 from ufo_core.deploy.motion_file import read_frames
-from ufo_core.deploy.safety import SafetyLimits, check_command
+from ufo_core.deploy.safety import SafetyLimits, check_command, screen_command
 from ufo_core.deploy.source import goal_frames, motion_frames
 from ufo_core.deploy.wire import HEADER_SIZE, WIRE_VERSION, MsgType, WireError, decode, encode
 from ufo_core.errors import MotionDataError
@@ -62,8 +62,14 @@ def test_safety_check_refuses_what_must_not_be_sent():
     assert "outside" in check_command(np.array([0.0, 0.6]), limits, None)
     assert "jumps" in check_command(np.array([0.5, 0.0]), limits, np.array([0.1, 0.0]))
     assert "targets for" in check_command(np.zeros(3), limits, None)
-    narrow = SafetyLimits.for_contract(CONTRACT, np.array([[-1.0, 1.0], [-0.2, 0.2]]), max_step=0.3, margin=0.0)
-    assert "outside" in check_command(np.array([0.0, 0.4]), narrow, None)
+    # accepted targets are clamped to the joint range ± the margin (default 0) before the rate limit
+    clamped, reason = screen_command(np.array([0.0, 0.4]), limits, None)
+    assert reason is None and clamped.tolist() == [0.0, 0.2]
+    wide = SafetyLimits.for_contract(CONTRACT, np.array([[-1.0, 1.0], [-0.2, 0.2]]), max_step=0.3, margin=0.1)
+    assert screen_command(np.array([0.0, 0.4]), wide, None)[0].tolist() == [0.0, pytest.approx(0.3)]
+    free = SafetyLimits.for_contract(CONTRACT, np.array([[-1.0, 1.0], [-0.2, 0.2]]), max_step=0.3, clamp=False)
+    assert screen_command(np.array([0.0, 0.4]), free, None)[0].tolist() == [0.0, 0.4]
+    assert "jumps" in check_command(np.array([0.0, 0.4]), limits, np.array([0.0, -0.2]))  # clamped 0.2: 0.4 rad
 
 
 def test_motion_files_csv_and_npz(tmp_path):

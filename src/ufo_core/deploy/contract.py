@@ -308,6 +308,18 @@ def _inconsistencies(c: Contract) -> list[str]:
             problems.append(f"{name} has {len(values)} values for {n} joints")
     if not (c.action.clip > 0 and c.control.control_hz > 0 and c.control.physics_hz > 0):
         problems.append("action.clip, control.control_hz and control.physics_hz must be positive")
+    else:
+        ratio = c.control.physics_hz / c.control.control_hz
+        if round(ratio) < 1 or not math.isclose(ratio, round(ratio), rel_tol=1e-9):
+            problems.append(f"control.physics_hz {c.control.physics_hz:g} is not a whole multiple (≥ 1) of "
+                            f"control.control_hz {c.control.control_hz:g}: the runtime steps the physics a whole "
+                            "number of times per policy step")
+    for name, values, low in (("robot.kp", r.kp, 0.0), ("robot.kd", r.kd, 0.0), ("robot.effort_limit", r.effort_limit,
+                                                                                  0.0)):
+        bad = [i for i, v in enumerate(values) if not (math.isfinite(v) and v >= low)]
+        if bad:
+            problems.append(f"{name}: joint #{bad[0]} has {values[bad[0]]!r}; gains and effort limits are finite "
+                            "and not negative")
     if c.control.colliders not in COLLIDERS:
         problems.append(f"control.colliders {c.control.colliders!r} is not one of {COLLIDERS} (the collider styles "
                         "of the training model, EnvConfig.colliders): re-export the run with `ufo export RUN`")

@@ -3,7 +3,10 @@ that refuses what must not be acted on and watches its link.
 
 A subscriber drops (and logs as a fault) a message that does not decode (corruption), that is not newer than
 the last one of its sender (duplicate or out of order; a new sender epoch, i.e. a restarted node, starts
-afresh), or that is older than `max_age_s` (stale: delayed in a queue or on the network). Its watchdog says
+afresh), that is older than `max_age_s` (stale: delayed in a queue or on the network) or stamped more than
+`max_age_s` in the future (every node of a host stamps with one monotonic clock, so that is a forged or broken
+stamp, which would otherwise never go stale). Every socket refuses a message larger than `MAX_MESSAGE_BYTES`
+before reading it (`ZMQ_MAXMSGSIZE`: the sender is disconnected), so a flood cannot stall a node. Its watchdog says
 whether a valid message arrived within `timeout_s`; every node turns an expired watchdog into its safe
 behaviour (docs/deploy.md, "Faults").
 
@@ -15,6 +18,7 @@ publisher is an XPUB socket, which also hears subscriptions: that is the start-u
 
 from __future__ import annotations
 
+import errno
 import os
 import time
 from collections import deque
@@ -23,9 +27,29 @@ import numpy as np
 import zmq
 
 from ufo_core.deploy.faults import FaultLog
-from ufo_core.deploy.wire import Message, MsgType, WireError, decode, encode
+from ufo_core.deploy.wire import MAX_MESSAGE_BYTES, Message, MsgType, WireError, decode, encode
+from ufo_core.errors import UfoError
 
 _HWM = 16
+
+
+class PortInUse(UfoError):
+    """A link's port is taken (another `ufo deploy`, or another program)."""
+
+
+def _attach(socket: zmq.Socket, address: str, bind: bool) -> None:
+    """Bind or connect `socket`; a taken port is one line naming it and the option that moves the ports."""
+    if not bind:
+        socket.connect(address)
+        return
+    try:
+        socket.bind(address)
+    except zmq.ZMQError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            socket.close(0)
+            raise PortInUse(f"port {address.rpartition(':')[2]} ({address}) is in use (another ufo deploy?): "
+                            "choose free ports with --base-port") from None
+        raise
 
 
 def context() -> zmq.Context:
@@ -36,9 +60,10 @@ class Publisher:
     def __init__(self, address: str, *, bind: bool = True):
         self.address = address
         self.socket = context().socket(zmq.XPUB)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)
         self.socket.setsockopt(zmq.SNDHWM, _HWM)
         self.socket.setsockopt(zmq.LINGER, 0)
-        (self.socket.bind if bind else self.socket.connect)(address)
+        _attach(self.socket, address, bind)
         self.epoch = int.from_bytes(os.urandom(4), "little")
         self._seq: dict[MsgType, int] = {}
         self._subscriptions = 0
@@ -66,10 +91,15 @@ class Publisher:
         self.socket.close(0)
 
 
-class RateMeter:
-    """Arrival rate and latency (receive time − send stamp) over the last `window` messages."""
+#: The window over which a rate is counted (s).
+RATE_WINDOW_S = 1.0
 
-    def __init__(self, window: int = 200):
+
+class RateMeter:
+    """Arrivals counted over the last `RATE_WINDOW_S` (a missed message lowers the rate, unlike 1/median gap),
+    the p99 gap between arrivals, and latency (receive time − send stamp), over the last `window` messages."""
+
+    def __init__(self, window: int = 1000):
         self.arrivals: deque[float] = deque(maxlen=window)
         self.latencies: deque[float] = deque(maxlen=window)
 
@@ -77,12 +107,18 @@ class RateMeter:
         self.arrivals.append(arrival)
         self.latencies.append(latency)
 
-    def rate(self) -> float:
-        if len(self.arrivals) < 2:
-            return 0.0
-        gaps = np.diff(np.asarray(self.arrivals))
-        median = float(np.median(gaps))
-        return 1.0 / median if median > 0 else 0.0
+    def rate(self, now: float | None = None) -> float:
+        now = time.monotonic() if now is None else now
+        return sum(1 for t in self.arrivals if now - t <= RATE_WINDOW_S) / RATE_WINDOW_S
+
+    def gap_ms(self, q: float, now: float | None = None) -> float:
+        """The q-th percentile gap between arrivals in the window, and the gap since the last one."""
+        now = time.monotonic() if now is None else now
+        recent = [t for t in self.arrivals if now - t <= RATE_WINDOW_S]
+        if not recent:
+            return 1000.0 * RATE_WINDOW_S
+        gaps = np.diff(np.asarray([*recent, now]))
+        return 1000.0 * float(np.percentile(gaps, q))
 
     def latency_ms(self, q: float) -> float:
         return 1000.0 * float(np.percentile(self.latencies, q)) if self.latencies else 0.0
@@ -96,11 +132,12 @@ class Subscriber:
         self.name, self.msg_type, self.faults = name, msg_type, faults
         self.timeout_s, self.max_age_s = timeout_s, max_age_s
         self.socket = context().socket(zmq.SUB)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)
         self.socket.setsockopt(zmq.RCVHWM, _HWM)
         self.socket.setsockopt(zmq.LINGER, 0)
         self.socket.setsockopt(zmq.SUBSCRIBE, b"")
         for address in [addresses] if isinstance(addresses, str) else addresses:
-            (self.socket.bind if bind else self.socket.connect)(address)
+            _attach(self.socket, address, bind)
         self._last: dict[int, int] = {}  # epoch → newest seq accepted
         self.last_valid: float | None = None  # monotonic time of the last accepted message
         self.meter = RateMeter()
@@ -133,6 +170,9 @@ class Subscriber:
             kind = "duplicate" if msg.seq == last else "out of order"
             return self._drop(kind, f"seq {msg.seq} after {last}")
         age = now - msg.stamp
+        if self.max_age_s is not None and age < -self.max_age_s:
+            self._last[msg.epoch] = msg.seq
+            return self._drop("from the future", f"seq {msg.seq} stamped {-1000 * age:.0f} ms ahead of this clock")
         if self.max_age_s is not None and age > self.max_age_s:
             self._last[msg.epoch] = msg.seq
             return self._drop("stale", f"seq {msg.seq} is {1000 * age:.0f} ms old (limit {1000 * self.max_age_s:.0f})")

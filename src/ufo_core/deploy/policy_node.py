@@ -19,7 +19,7 @@ from ufo_core.deploy.contract import LATENT_INPUT, Contract
 from ufo_core.deploy.link import Publisher, Subscriber
 from ufo_core.deploy.node import Graph, Node, Timing
 from ufo_core.deploy.observation import ObservationBuilder
-from ufo_core.deploy.safety import SafetyLimits, check_command
+from ufo_core.deploy.safety import SafetyLimits, screen_command
 from ufo_core.deploy.wire import Message, MsgType
 
 Policy = Callable[[Mapping[str, np.ndarray], np.ndarray], np.ndarray]
@@ -37,14 +37,17 @@ class PolicyNode(Node):
     name = "policy"
 
     def __init__(self, graph: Graph, timing: Timing, contract: Contract, policy: Callable[[], Policy],
-                 limits: SafetyLimits):
+                 limits: SafetyLimits, *, verify: Callable[[], object] | None = None):
         super().__init__(graph, timing)
-        self.contract, self.make_policy, self.limits = contract, policy, limits
+        self.contract, self.make_policy, self.limits, self.verify = contract, policy, limits, verify
         self.keys = tuple(p.name for p in contract.policy.inputs if p.name != LATENT_INPUT)
         self.sent = 0
 
     def setup(self) -> None:
         t = self.timing
+        self.limits.check()
+        if self.verify is not None:
+            self.verify()  # the export against the robot's model: gains, clip, rates (ContractError)
         self.policy = self.make_policy()
         self.obs = ObservationBuilder(self.contract)
         self.out = Publisher(self.graph.command)
@@ -127,8 +130,7 @@ class PolicyNode(Node):
             self.last_command = None
             return True
         processed = np.clip(action, -1.0, 1.0) * self.contract.action.clip
-        target = self.contract.joint_targets(action)
-        reason = check_command(target, self.limits, self.last_target)
+        target, reason = screen_command(self.contract.joint_targets(action), self.limits, self.last_target)
         if reason is not None:
             self.faults.add("policy: invalid command", reason)
             self.last_command = None
@@ -142,5 +144,6 @@ class PolicyNode(Node):
 
     def status(self) -> dict:
         m = self.states.meter
-        return {"rate_hz": m.rate(), "latency_ms": {"p50": m.latency_ms(50), "p99": m.latency_ms(99)},
+        return {"rate_hz": m.rate(), "gap_p99_ms": m.gap_ms(99),
+                "latency_ms": {"p50": m.latency_ms(50), "p99": m.latency_ms(99)},
                 "latent_hz": self.latents.meter.rate(), "sent": self.sent}

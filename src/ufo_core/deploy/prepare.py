@@ -39,5 +39,7 @@ def write_deploy_model(contract: Contract, out: str | Path) -> Path:
                  colliders=np.array(contract.control.colliders), joint_limits=indexed.joint_limits,
                  ext_names=np.array([e.name for e in ext], dtype=str),
                  ext_parents=np.array([e.parent for e in ext], dtype=str),
-                 ext_offsets=np.array([e.offset for e in ext], dtype=np.float64).reshape(-1, 3))
+                 ext_offsets=np.array([e.offset for e in ext], dtype=np.float64).reshape(-1, 3),
+                 robot_name=np.array(robot.spec.name), action_clip=np.array(float(robot.spec.action.clip)),
+                 action_scale=np.asarray(robot.spec.action_scale, dtype=np.float64))
     return out

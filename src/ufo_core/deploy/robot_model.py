@@ -7,22 +7,46 @@ that a robot's computer loads it with numpy and MuJoCo alone: the compiled train
 the same PD actuators, armature, friction, solver and colliders as training), the collider style it was built
 with (the contract's `control.colliders`, checked on load: a bundle of another style would simulate a contact
 model the policy never saw), the standing pose, the joint limits, and the extended bodies (parent and offset)
-that the contract's body list names.
+that the contract's body list names. It also records the robot spec's action rule (`action_clip`,
+`action_scale`) and name, so that every node checks the export's contract against the robot when it loads the
+bundle (`check_contract`): the gains and effort limits against the compiled PD actuators, the default pose
+against the bundle's, the action rule against the spec's. An export whose contract says other gains, another
+clip or another robot is refused there, on the robot's computer, without the robot spec.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from ufo_core.deploy.contract import Contract, ContractError
+from ufo_core.deploy.contract import Contract, ContractError, check_contract
 from ufo_core.deploy.observation import quat_rotate_inverse
 
 ACTUATOR_PREFIX = "pd_"
 BUNDLE_KEYS = ("mjb", "mujoco_version", "colliders", "default_qpos", "joint_limits", "ext_names", "ext_parents",
-               "ext_offsets")
+               "ext_offsets", "robot_name", "action_clip", "action_scale")
+
+
+@dataclass(frozen=True)
+class _ActionRule:
+    clip: float
+
+
+@dataclass(frozen=True)
+class BundleRobot:
+    """The robot as the bundle knows it (`contract.RobotLike`): what an export's contract is checked against."""
+
+    name: str
+    action: _ActionRule
+    joint_names: tuple[str, ...]
+    kp: np.ndarray
+    kd: np.ndarray
+    default_pos: np.ndarray
+    effort_limit: np.ndarray
+    action_scale: np.ndarray
 
 
 class DeployModel:
@@ -33,9 +57,10 @@ class DeployModel:
         fix = "write it again with `ufo deploy --write-model` on a machine with this MuJoCo version"
         try:
             with np.load(self.path, allow_pickle=False) as bundle:
-                if "mjb" in bundle.files and "colliders" not in bundle.files:
+                missing = [k for k in BUNDLE_KEYS if k not in bundle.files]
+                if "mjb" in bundle.files and missing:
                     raise ContractError(f"{self.path}: a deploy model bundle written by an older ufo (it does not "
-                                        f"record its collider style); {fix}")
+                                        f"record {', '.join(missing)}); {fix}")
                 data = {k: bundle[k] for k in BUNDLE_KEYS}
             self.model = mujoco.MjModel.from_binary_path("model.mjb", {"model.mjb": data["mjb"].tobytes()})
         except ContractError:
@@ -73,6 +98,13 @@ class DeployModel:
                 raise ContractError(f"{self.path}: body '{name}' of the contract is not in the model; {fix}")
             self.bodies.append((body, None if offset is None else np.asarray(offset, dtype=np.float64)))
         self._data = mujoco.MjData(m)
+        a = self.actuators
+        self.robot = BundleRobot(
+            name=str(data["robot_name"]), action=_ActionRule(float(data["action_clip"])),
+            joint_names=tuple(contract.robot.joint_names), kp=m.actuator_gainprm[a, 0].copy(),
+            kd=-m.actuator_biasprm[a, 2].copy(), default_pos=self.default_qpos[self.qpos_addr].copy(),
+            effort_limit=m.actuator_forcerange[a, 1].copy(), action_scale=data["action_scale"].astype(np.float64))
+        check_contract(contract, self.robot, source=f"the export's contract (checked against {self.path})")
 
     @property
     def standing_height(self) -> float:

@@ -19,7 +19,9 @@ on loopback (`--target sim --transport dds`).
 from __future__ import annotations
 
 import functools
+import math
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -27,22 +29,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ufo_core.deploy import control
 from ufo_core.deploy.contract import CONTRACT_FILE, Contract
 from ufo_core.deploy.encoder_node import EncoderNode, load_encoder
 from ufo_core.deploy.link import Publisher, Subscriber
 from ufo_core.deploy.motion_file import read_frames, read_poses
-from ufo_core.deploy.node import Graph, Node, Startup, Timing
+from ufo_core.deploy.node import HEARTBEAT_EVERY_S, Graph, Node, Startup, Timing
 from ufo_core.deploy.policy_node import PolicyNode, load_policy
 from ufo_core.deploy.robot_model import DeployModel
 from ufo_core.deploy.robot_node import RobotNode
-from ufo_core.deploy.safety import SafetyLimits
+from ufo_core.deploy.safety import MAX_TARGET_STEP, RAMP_RATE, RAMP_S, SafetyLimits, check_option
 from ufo_core.deploy.sim_robot import Backend, SimRobot
 from ufo_core.deploy.source import SourceError, SourceNode, goal_frames, motion_frames
 from ufo_core.deploy.wire import MsgType
 from ufo_core.errors import UfoError
 
-#: Default rate limit: the largest change of one joint's target between two commands (rad; 25 rad/s at 50 Hz).
-MAX_TARGET_STEP = 0.5
 #: How long `Runtime.start` waits for every node to come up (spawning a process and loading ONNX Runtime and
 #: MuJoCo takes seconds; a loaded machine may take several times longer).
 START_TIMEOUT_S = 60.0
@@ -61,7 +62,10 @@ class DeployConfig:
     graph: Graph = field(default_factory=Graph.tcp)
     timing: Timing = field(default_factory=Timing)
     max_step: float = MAX_TARGET_STEP
-    limit_margin: float | None = None
+    limit_margin: float = 0.0  # targets are clamped to the joint range ± this
+    clamp: bool = True  # False: targets up to the policy's reach are sent unclamped (--no-clamp)
+    ramp_s: float = RAMP_S
+    ramp_rate: float = RAMP_RATE
     fps: float | None = None  # of a motion file that states no rate of its own (--fps)
     goal_hold_s: float = 3.0
     loop: bool = False
@@ -70,6 +74,22 @@ class DeployConfig:
     transport: str = "direct"  # the sim target: driven in the robot node's memory, or over DDS (dds)
     dds_domain: int = 0
     dds_interface: str | None = None  # unitree: the NIC on the robot's network (sim over DDS: loopback)
+    control_key: bytes = field(default_factory=control.new_key, repr=False)  # signs release and push
+
+    def __post_init__(self) -> None:
+        """Every numeric option checked once here (and the limits and timing again in each node): a NaN
+        would pass every comparison of the safety filter."""
+        check_option("max_target_step", self.max_step)
+        check_option("limit_margin", self.limit_margin, inclusive=True)
+        check_option("ramp_s", self.ramp_s, inclusive=True, flag="--ramp-s")
+        check_option("ramp_rate", self.ramp_rate, flag="DeployConfig.ramp_rate")
+        check_option("goal_hold", self.goal_hold_s)
+        if self.fps is not None:
+            check_option("fps", self.fps, high=10_000.0)
+        if not 0 <= self.dds_domain <= 232:
+            raise UfoError(f"--dds-domain {self.dds_domain}: DDS domain ids are 0 to 232")
+        if len(self.control_key) < 16:
+            raise UfoError("the control key must have at least 16 bytes")
 
 
 def _robot_backend(cfg: DeployConfig, contract: Contract) -> tuple[Callable[[], Backend], Node | None]:
@@ -104,7 +124,9 @@ def build_nodes(cfg: DeployConfig) -> list[Node]:
     """Robot, policy, encoder and source nodes for `cfg`, then the DDS sim robot when the sim speaks DDS."""
     contract = Contract.read(cfg.export / CONTRACT_FILE)
     model = DeployModel(cfg.model, contract)
-    limits = SafetyLimits.for_contract(contract, model.joint_limits, max_step=cfg.max_step, margin=cfg.limit_margin)
+    limits = SafetyLimits.for_contract(contract, model.joint_limits, max_step=cfg.max_step, margin=cfg.limit_margin,
+                                       clamp=cfg.clamp)
+    verify = functools.partial(DeployModel, cfg.model, contract)  # each node checks the export against the robot
     kind, _, arg = cfg.source.partition(":")
     hz = contract.control.control_hz
     if kind == "teleop":
@@ -119,10 +141,11 @@ def build_nodes(cfg: DeployConfig) -> list[Node]:
         raise SourceError(f"--source {cfg.source!r}: use file:MOTION, goal:POSES or teleop:ADDRESS")
     backend, dds_sim = _robot_backend(cfg, contract)
     nodes = [
-        RobotNode(cfg.graph, cfg.timing, backend, limits),
-        PolicyNode(cfg.graph, cfg.timing, contract, functools.partial(load_policy, cfg.export), limits),
-        EncoderNode(cfg.graph, cfg.timing, contract, functools.partial(DeployModel, cfg.model, contract),
-                    functools.partial(load_encoder, cfg.export)),
+        RobotNode(cfg.graph, cfg.timing, backend, limits, key=cfg.control_key, verify=verify, ramp_s=cfg.ramp_s,
+                  ramp_rate=cfg.ramp_rate),
+        PolicyNode(cfg.graph, cfg.timing, contract, functools.partial(load_policy, cfg.export), limits,
+                   verify=verify),
+        EncoderNode(cfg.graph, cfg.timing, contract, verify, functools.partial(load_encoder, cfg.export)),
         source,
     ]
     return [*nodes, dds_sim] if dds_sim is not None else nodes
@@ -135,7 +158,10 @@ class Runtime:
         self.nodes, self.processes, self.start_timeout_s = nodes, processes, start_timeout_s
         ctx = multiprocessing.get_context("spawn")  # its events and shared text also work between threads
         self.go = ctx.Event()
-        self.startups = [Startup(ctx, self.go) for _ in nodes]
+        self.heartbeat = ctx.Value("d", time.monotonic())
+        self._beating = threading.Event()
+        self._beat = threading.Thread(target=self._heartbeat, name="ufo-heartbeat", daemon=True)
+        self.startups = [Startup(ctx, self.go, self.heartbeat, os.getpid()) for _ in nodes]
         if processes:
             self.stop_event: Any = ctx.Event()
             self.workers: list[Any] = [ctx.Process(target=n.run, args=(self.stop_event, s), name=f"ufo-{n.name}",
@@ -145,10 +171,12 @@ class Runtime:
             self.workers = [threading.Thread(target=n.run, args=(self.stop_event, s), name=f"ufo-{n.name}",
                                              daemon=True) for n, s in zip(nodes, self.startups, strict=True)]
 
-    def start(self) -> None:
+    def start(self, cancel: Callable[[], str | None] = lambda: None) -> None:
         """Start every node, wait until all are up (set up, every output link subscribed), then let them stream
         together. A node that fails, ends or is not up within the start timeout stops the graph with a
-        `StartupError` naming it and what it was doing."""
+        `StartupError` naming it and what it was doing; so does `cancel` returning a reason (a signal)."""
+        self.heartbeat.value = time.monotonic()
+        self._beat.start()
         for w in self.workers:
             w.start()
         deadline = time.monotonic() + self.start_timeout_s
@@ -156,8 +184,11 @@ class Runtime:
             ended = [(n, w, s) for n, w, s in zip(self.nodes, self.workers, self.startups, strict=True)
                      if not w.is_alive() and not s.ready.is_set()]
             late = time.monotonic() > deadline
-            if ended or late:
-                if ended:
+            cancelled = cancel()
+            if ended or late or cancelled:
+                if cancelled:
+                    problems = [f"start-up cancelled by {cancelled}"]
+                elif ended:
                     problems = [f"node '{n.name}' ended{self._exit(w)}: {s.said()}" for n, w, s in ended]
                 else:
                     problems = [f"node '{n.name}' is not up after {self.start_timeout_s:g} s: {s.said()}"
@@ -167,6 +198,16 @@ class Runtime:
             time.sleep(0.01)
         self.go.set()
 
+    def _heartbeat(self) -> None:
+        """The nodes' second line against an orphaned graph: they end when this stops (`node.Startup`)."""
+        while not self._beating.wait(HEARTBEAT_EVERY_S):
+            self.heartbeat.value = time.monotonic()
+
+    def ended(self) -> list[str]:
+        """'node: why' for each node that has ended (its last phase text says why)."""
+        return [f"{n.name}{self._exit(w)}: {s.said()}" for n, w, s in zip(self.nodes, self.workers, self.startups,
+                                                                          strict=True) if not w.is_alive()]
+
     def _exit(self, worker: Any) -> str:
         return f" (exit code {worker.exitcode})" if self.processes else ""
 
@@ -174,6 +215,7 @@ class Runtime:
         return [w.name for w in self.workers if not w.is_alive()]
 
     def stop(self, timeout_s: float = 3.0) -> None:
+        """Stop every node (each runs its teardown: the robot node damps), killing one that does not end."""
         self.stop_event.set()
         deadline = time.monotonic() + timeout_s
         for w in self.workers:
@@ -181,6 +223,7 @@ class Runtime:
             if self.processes and w.is_alive():
                 w.kill()
                 w.join(1.0)
+        self._beating.set()
 
     def __enter__(self) -> Runtime:
         self.start()
@@ -190,12 +233,49 @@ class Runtime:
         self.stop()
 
 
+STATUS_NODES = ("source", "encoder", "policy", "robot", "dds-sim")
+
+
+def _finite_numbers(value: Any, depth: int = 0) -> bool:
+    """Whether a status value is JSON of finite numbers, short strings, booleans and None, not nested deeply."""
+    if isinstance(value, bool) or value is None:
+        return True
+    if isinstance(value, int | float):
+        return math.isfinite(value)
+    if isinstance(value, str):
+        return len(value) <= 200
+    if depth > 3:
+        return False
+    if isinstance(value, list):
+        return len(value) <= 64 and all(_finite_numbers(v, depth + 1) for v in value)
+    if isinstance(value, dict):
+        return len(value) <= 64 and all(isinstance(k, str) and _finite_numbers(v, depth + 1) for k, v in value.items())
+    return False
+
+
+def status_refusal(text: Any) -> str | None:
+    """Why a status message must not reach the status line (None if it may): an unknown node, faults that are
+    not counts, a missing or malformed field, values that are not finite."""
+    if not isinstance(text, dict) or text.get("node") not in STATUS_NODES:
+        return f"from an unknown node {text.get('node') if isinstance(text, dict) else text!r}"
+    faults, proc = text.get("faults"), text.get("proc_ms")
+    if not (isinstance(faults, dict) and all(isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool)
+                                             and v >= 0 for k, v in faults.items())):
+        return f"node {text['node']}: 'faults' is not a map of fault names to counts"
+    if not (isinstance(proc, dict) and all(isinstance(proc.get(q), int | float) for q in ("p50", "p99"))):
+        return f"node {text['node']}: 'proc_ms' lacks p50/p99"
+    if not _finite_numbers(text):
+        return f"node {text['node']}: a value that is not finite, too long or nested too deeply"
+    return None
+
+
 class Supervisor:
     """Collects the nodes' status messages and sends control messages (e-stop, release, push)."""
 
-    def __init__(self, graph: Graph):
+    def __init__(self, graph: Graph, key: bytes):
         from ufo_core.deploy.faults import FaultLog
 
+        self.key = key
         self.faults = FaultLog("supervisor")
         self.statuses: dict[str, dict[str, Any]] = {}
         self.inbox = Subscriber("supervisor ← status", graph.status, MsgType.STATUS, self.faults,
@@ -204,12 +284,16 @@ class Supervisor:
 
     def poll(self, timeout_s: float = 0.0) -> dict[str, dict[str, Any]]:
         for msg in self.inbox.poll(timeout_s):
-            if msg.text and "node" in msg.text:
-                self.statuses[str(msg.text["node"])] = msg.text | {"received": time.monotonic()}
+            why = status_refusal(msg.text)
+            if why is not None:
+                self.faults.add("supervisor: invalid status", why)
+                continue
+            self.statuses[msg.text["node"]] = msg.text | {"received": time.monotonic()}
         return self.statuses
 
     def send(self, op: str, **fields: Any) -> None:
-        self.control.send(MsgType.CONTROL, text={"op": op, **fields})
+        """A control message, signed under the run's key (release and push need it; e-stop does not)."""
+        self.control.send(MsgType.CONTROL, text=control.sign(self.key, op, **fields))
 
     def close(self) -> None:
         self.inbox.close()

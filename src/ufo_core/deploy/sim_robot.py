@@ -21,16 +21,43 @@ from ufo_core.deploy.robot_model import DeployModel
 
 
 class Backend(Protocol):
+    """What the robot node drives: the sim robot here, or a hardware backend (`ufo_core.deploy.unitree`)."""
+
     decimation: int  # physics (or low-level) ticks per control step
     tick_s: float
+    default_pos: np.ndarray  # the contract's default joint pose, where HOLD ramps to
 
-    def state(self) -> dict[str, np.ndarray]: ...
-    def command(self, targets: np.ndarray) -> None: ...
-    def damp(self) -> None: ...
-    def advance(self) -> None: ...
-    def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None: ...  # ValueError: not possible here
-    def status(self) -> dict[str, Any]: ...  # for the robot node's status message
-    def close(self) -> None: ...
+    def state(self) -> dict[str, np.ndarray]:
+        """The newest joint and IMU state (contract order)."""
+        ...
+
+    def state_age_s(self) -> float:
+        """How old that state is: a robot whose state stops coming is lost, and must not be driven on it."""
+        ...
+
+    def command(self, targets: np.ndarray) -> None:
+        """PD to these joint targets (already checked by the safety filter)."""
+        ...
+
+    def damp(self) -> None:
+        """Kp 0, the contract's Kd, target velocity 0, until the next command."""
+        ...
+
+    def advance(self) -> None:
+        """One tick of the robot node's loop (the sim steps its physics; hardware checks its writer)."""
+        ...
+
+    def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None:
+        """A velocity change of the root (tests); ValueError where that is not possible."""
+        ...
+
+    def status(self) -> dict[str, Any]:
+        """The backend's part of the robot node's status message."""
+        ...
+
+    def close(self) -> None:
+        """Release the robot (damping first, where the robot keeps its last command)."""
+        ...
 
 
 @dataclass
@@ -54,6 +81,7 @@ class SimRobot:
         self.kp, self.kd = np.asarray(c.robot.kp), np.asarray(c.robot.kd)
         self.decimation = round(c.control.physics_hz / c.control.control_hz)
         self.tick_s = 1.0 / c.control.physics_hz
+        self.default_pos = np.asarray(c.robot.default_pos, dtype=np.float64)
         self._gain = m.actuator_gainprm[self.model.actuators, 0].copy()
         self._bias = m.actuator_biasprm[self.model.actuators, :3].copy()
         self.data.ctrl[self.model.actuators] = np.asarray(c.robot.default_pos)  # hold the default pose
@@ -69,6 +97,10 @@ class SimRobot:
         return {"joint_pos": d.qpos[mdl.qpos_addr].copy(), "joint_vel": d.qvel[mdl.dof_addr].copy(),
                 "root_quat": d.qpos[3:7].copy(), "base_ang_vel": d.qvel[3:6].copy(),  # free joint: local frame
                 "root_pos": d.qpos[:3].copy()}
+
+    def state_age_s(self) -> float:
+        """Zero: the simulation lives in this process, its state is always the current one."""
+        return 0.0
 
     def command(self, targets: np.ndarray) -> None:
         self._set_pd(self._gain, self._bias)
@@ -101,6 +133,8 @@ class SimRobot:
     def push(self, lin_vel: np.ndarray, ang_vel: np.ndarray) -> None:
         """A push as in training: a velocity change of the root, linear (world frame, x and y) and angular
         (root frame)."""
+        if lin_vel.shape != (3,) or ang_vel.shape != (3,) or not np.isfinite([*lin_vel, *ang_vel]).all():
+            raise ValueError(f"push of {lin_vel.tolist()}, {ang_vel.tolist()}: three finite numbers each")
         self.data.qvel[:2] += np.asarray(lin_vel, dtype=np.float64)[:2]
         self.data.qvel[3:6] += np.asarray(ang_vel, dtype=np.float64)
         mujoco.mj_forward(self.model.model, self.data)

@@ -8,9 +8,15 @@ machine mode (the robot ignores commands with another one).
 
 The writer keeps its own watchdog, the safety layer's rule (docs/deploy.md, "Faults"): a running target not
 renewed within the timeout becomes damping (Kp 0, the contract's Kd, target velocity and torque 0), so the robot
-damps even if the robot node's loop itself stalls; damping also follows when `rt/lowstate` falls silent.
-Before the first command (HOLD) it ramps the PD target from the measured pose to the default pose over
-`ramp_s`, as Unitree's examples do, rather than jumping there.
+damps even if the robot node's loop itself stalls; damping also follows when `rt/lowstate` falls silent. Damping
+the writer chose itself is latched: targets are ignored until the robot node has damped too (`damp`), so that
+PD never resumes at a target older than the outage; the robot node then ramps from the measured pose
+(`ufo_core.deploy.robot_node`). Before the robot node's first target (start-up) the writer ramps the PD target
+from the measured pose to the default pose over `ramp_s`, as Unitree's examples do, rather than jumping there.
+
+Rates are counted, not inferred: `lowcmd_hz` is the number of commands written in the last second, beside the
+p99 and largest gap between them and the share of damping commands (a tick the writer missed lowers the rate,
+where 1/median(gap) would hide it).
 """
 
 from __future__ import annotations
@@ -92,7 +98,7 @@ class UnitreeBackend:
         c = contract
         self.settings, self.motors = settings, motor_indices(c)
         self.kp, self.kd = np.asarray(c.robot.kp, dtype=np.float64), np.asarray(c.robot.kd, dtype=np.float64)
-        self.default = np.asarray(c.robot.default_pos, dtype=np.float64)
+        self.default = self.default_pos = np.asarray(c.robot.default_pos, dtype=np.float64)
         # the robot node ticks at the physics rate to poll its command link; the robot's own clock is its own
         self.decimation = round(c.control.physics_hz / c.control.control_hz)
         self.tick_s = 1.0 / c.control.physics_hz
@@ -105,7 +111,8 @@ class UnitreeBackend:
         self._state_time = 0.0
         self.sent = 0
         self.watchdog_damps = 0
-        self._send_times: deque[float] = deque(maxlen=500)
+        self._latched = False  # the writer damped by itself: targets are ignored until `damp`
+        self._send_times: deque[tuple[float, bool]] = deque(maxlen=2 * int(settings.command_hz))  # (time, damping)
         self._error: BaseException | None = None
         self._dp = participant(settings.domain_id, settings.interface)
         from cyclonedds.pub import DataWriter
@@ -147,8 +154,14 @@ class UnitreeBackend:
                 "root_quat": np.array(imu.quaternion, dtype=np.float64),
                 "base_ang_vel": np.array(imu.gyroscope, dtype=np.float64), "root_pos": np.zeros(3)}
 
+    def state_age_s(self) -> float:
+        with self._lock:
+            return time.monotonic() - self._state_time
+
     def command(self, targets: np.ndarray) -> None:
         with self._lock:
+            if self._latched:
+                return
             self._target = np.array(targets, dtype=np.float64)
             self._kind = "run"
             self._last_command = time.monotonic()
@@ -156,6 +169,7 @@ class UnitreeBackend:
     def damp(self) -> None:
         with self._lock:
             self._kind = "damp"
+            self._latched = False
 
     def advance(self) -> None:
         """One tick of the robot node: the robot runs on its own clock, so only check that the writer runs."""
@@ -166,13 +180,19 @@ class UnitreeBackend:
         raise ValueError("a real robot cannot be pushed by a message (push it by hand, in the harness)")
 
     def status(self) -> dict[str, Any]:
+        now = time.monotonic()
         with self._lock:
-            gaps = np.diff(np.asarray(self._send_times))
-            state_age = time.monotonic() - self._state_time
+            window = [(t, d) for t, d in self._send_times if now - t <= 1.0]
+            state_age = now - self._state_time
             machine = self._state.mode_machine if self._state is not None else None
-            return {"lowcmd_hz": 1.0 / float(np.median(gaps)) if gaps.size else 0.0, "lowcmd_sent": self.sent,
-                    "mode_machine": machine, "lowstate_age_ms": 1000.0 * state_age, "writer": self._kind,
-                    "writer_damps": self.watchdog_damps}
+            kind, sent, damps = self._kind, self.sent, self.watchdog_damps
+        times = np.asarray([t for t, _ in window] + [now])
+        gaps = 1000.0 * np.diff(times) if len(window) else np.array([1000.0])
+        return {"lowcmd_hz": float(len(window)), "lowcmd_gap_ms": {"p99": float(np.percentile(gaps, 99)),
+                                                                   "max": float(gaps.max())},
+                "lowcmd_damping": sum(d for _, d in window) / len(window) if window else 0.0, "lowcmd_sent": sent,
+                "mode_machine": machine, "lowstate_age_ms": 1000.0 * state_age, "writer": kind,
+                "writer_damps": damps}
 
     def close(self) -> None:
         """Damp, let a few damping commands go out (the robot keeps the last one it got), then stop."""
@@ -201,7 +221,7 @@ class UnitreeBackend:
                     self._writer.write(msg)
                     with self._lock:
                         self.sent += 1
-                        self._send_times.append(time.monotonic())
+                        self._send_times.append((time.monotonic(), self._kind == "damp"))
         except BaseException as exc:  # reported by advance(), which ends the robot node
             self._error = exc
 
@@ -223,6 +243,7 @@ class UnitreeBackend:
             silent = now - self._state_time > self.settings.timeout_s
             if self._kind == "run" and (now - self._last_command > self.settings.timeout_s or silent):
                 self._kind = "damp"
+                self._latched = True
                 self.watchdog_damps += 1
             kind, target = self._kind, self._target
         kp = self.kp

@@ -15,13 +15,15 @@ of float32 arrays (and, for control and status messages, a UTF-8 JSON text).
     44          payload: per array a uint32 element count then that many float32; then the text
 
 The receiver refuses a message whose magic, version, lengths or CRC do not check (corruption is detected,
-never acted on); which arrays a type carries, and their widths, is fixed by the contract (docs/deploy.md).
+never acted on), whose stamp is not finite, or whose text holds NaN or Infinity; which arrays a type carries,
+and their widths, is fixed by the contract (docs/deploy.md).
 """
 
 from __future__ import annotations
 
 import enum
 import json
+import math
 import struct
 import zlib
 from collections.abc import Sequence
@@ -77,6 +79,10 @@ def encode(msg_type: MsgType, seq: int, stamp: float, arrays: Sequence[np.ndarra
     return header + payload
 
 
+def _refuse_constant(token: str) -> None:
+    raise WireError(f"text holds {token}, which JSON does not allow")
+
+
 def decode(data: bytes) -> Message:
     if len(data) < HEADER_SIZE or len(data) > MAX_MESSAGE_BYTES:
         raise WireError(f"message of {len(data)} bytes (header {HEADER_SIZE}, limit {MAX_MESSAGE_BYTES})")
@@ -88,6 +94,8 @@ def decode(data: bytes) -> Message:
     payload = memoryview(data)[HEADER_SIZE:]
     if zlib.crc32(payload) != crc:
         raise WireError("CRC mismatch (corrupt payload)")
+    if not math.isfinite(stamp):
+        raise WireError(f"stamp {stamp} is not finite")
     try:
         msg_type = MsgType(kind)
     except ValueError:
@@ -107,7 +115,7 @@ def decode(data: bytes) -> Message:
     text = None
     if text_len:
         try:
-            text = json.loads(bytes(payload[offset:]).decode())
+            text = json.loads(bytes(payload[offset:]).decode(), parse_constant=_refuse_constant)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise WireError(f"unreadable text: {exc}") from None
         if not isinstance(text, dict):
