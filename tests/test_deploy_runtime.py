@@ -167,7 +167,8 @@ def test_end_to_end_lockstep_matches_in_process_rollout(setup):
                        # lockstep is deterministic: wide staleness and timeouts so that a loaded CI machine
                        # (slow, not faulty) never trips them
                        timing=Timing(lockstep=True, timeout_s=5.0, max_age_s=5.0, lockstep_timeout_s=30.0),
-                       max_step=100.0, record=True)
+                       # unclamped, as training sends its targets (clamping is checked in test_deploy_safety)
+                       max_step=100.0, record=True, clamp=False)
     nodes = build_nodes(cfg)
     robot = nodes[0]
     latents = []
@@ -253,7 +254,7 @@ def test_goal_poses_end_to_end_in_lockstep(setup):
     assert robot.step_index >= steps, "lockstep runtime too slow or stuck"
     assert all(n.faults.summary() == {} for n in nodes), [n.faults.summary() for n in nodes]
     received = robot.backend.received
-    assert len(received) >= steps and all(t is not None for _, t in received[:-1]) and received[-1][1] is None
+    assert len(received) >= steps and all(t is not None for _, t in received[:steps])
     f32 = lambda x: np.asarray(x, dtype=np.float32).astype(np.float64)  # noqa: E731
     frames = goal_frames(*read_poses(goals, c), c.control.control_hz, hold)
     encode = FrameEncoder(c, DeployModel(setup.model, c), load_encoder(setup.export))

@@ -139,7 +139,6 @@ def deploy(
                        max_step=max_target_step, limit_margin=limit_margin, clamp=not no_clamp, ramp_s=ramp_s,
                        fps=fps, goal_hold_s=goal_hold, loop=loop, target=target, transport=transport,
                        dds_domain=dds_domain, dds_interface=interface, control_key=key)
-    nodes = build_nodes(cfg)
     signals: list[str] = []
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -147,6 +146,7 @@ def deploy(
         if len(signals) > 1:
             raise _Forced
 
+    nodes = build_nodes(cfg)
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     supervisor = Supervisor(cfg.graph, key)
     keyboard = Keyboard(sys.stdin.fileno(), supervisor.send) if sys.stdin.isatty() else None

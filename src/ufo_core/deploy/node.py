@@ -47,7 +47,7 @@ PHASE_BYTES = 4096
 #: The main process's heartbeat: written this often, and a node whose heartbeat is older than the timeout ends.
 HEARTBEAT_EVERY_S = 0.05
 HEARTBEAT_TIMEOUT_S = 1.0
-_PR_SET_PDEATHSIG = 1
+_PR_SET_PDEATHSIG, _PR_SET_NAME = 1, 15
 
 
 class StopEvent(Protocol):
@@ -150,7 +150,9 @@ class Node:
         signal.signal(signal.SIGTERM, terminate)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if sys.platform.startswith("linux"):
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+            libc.prctl(_PR_SET_NAME, ctypes.c_char_p(f"ufo-{self.name}".encode()[:15]), 0, 0, 0)  # for ps, top
         if os.getppid() != startup.parent_pid:  # the parent died before the death signal was set
             self._terminated = True
 

@@ -33,6 +33,10 @@ from ufo_core.deploy.sim_robot import Backend
 from ufo_core.deploy.wire import Message, MsgType
 from ufo_core.errors import UfoError
 
+#: RAMP ends (RUN begins) once the ramped target is this close to the policy's (rad): the largest step the
+#: switch to RUN can make. A policy moving a joint faster than the ramp rate keeps the robot in RAMP, which
+#: follows it at that rate.
+SETTLE_RAD = 0.05
 #: A lockstep robot republishes its state (new seq, same step) this often while it waits, so that a
 #: subscriber that joined late still sees one.
 LOCKSTEP_REPEAT_S = 0.05
@@ -81,6 +85,7 @@ class RobotNode(Node):
 
     def begin(self) -> None:
         self.deadline = time.monotonic()
+        self.modes = [(self.deadline, Mode.HOLD)]
         if not self.timing.lockstep:
             self.ramp = self._ramp_from(self.backend.state()["joint_pos"], settle=0.0)
 
@@ -181,13 +186,17 @@ class RobotNode(Node):
             self.backend.command(self.ramp.at(self.default_pos, time.monotonic()))
             if self.ramp.done and self.goal is not None:
                 self._set_mode(Mode.RAMP)
-                self.ramp = self._ramp_from(self.ramp.current, settle=self.limits.max_step)
+                self.ramp = self._ramp_from(self.ramp.current, settle=self.settle)
         if self.mode == Mode.RAMP:
             target = self.ramp.at(self.goal, time.monotonic())
             self.backend.command(target)
             if self.ramp.done:
                 self.last_target = target
                 self._set_mode(Mode.RUN)
+
+    @property
+    def settle(self) -> float:
+        return min(SETTLE_RAD, self.limits.max_step)
 
     @property
     def default_pos(self) -> np.ndarray:
@@ -229,7 +238,7 @@ class RobotNode(Node):
                 self._set_mode(Mode.RUN)
             else:
                 self._set_mode(Mode.RAMP)
-                self.ramp = self._ramp_from(self.backend.state()["joint_pos"], settle=self.limits.max_step)
+                self.ramp = self._ramp_from(self.backend.state()["joint_pos"], settle=self.settle)
         elif self.mode == Mode.HOLD and self.timing.lockstep:
             self._set_mode(Mode.RUN)
         if self.mode == Mode.RUN:
