@@ -421,7 +421,9 @@ def test_hold_ramps_to_its_end_then_onto_the_first_target_without_a_jump(robot_a
     g, c = robot_alone, robot_alone.robot.backend.model.contract
     default = np.asarray(c.robot.default_pos)
     lo, hi = g.robot.backend.model.joint_limits.T
-    first = np.clip(default + 0.6, lo, hi)  # further than the rate limit (0.5) from the pose: refused before
+    # 0.4 rad from the pose: sent in one tick before (within the rate limit, 0.5); here ramped over RAMP_S
+    # (1.33 rad/s, under the ramp's rate limit, so the ramp ends on the target itself)
+    first = np.clip(default + 0.4, lo, hi)
     began = g.robot.modes[0][0]
     stream(g, first, 2 * RAMP_S + 1.0)
     modes = [(t - began, m) for t, m in g.robot.modes]
@@ -429,7 +431,7 @@ def test_hold_ramps_to_its_end_then_onto_the_first_target_without_a_jump(robot_a
     assert modes[1][0] >= RAMP_S - 0.05, f"HOLD's ramp cut short: RAMP after {modes[1][0]:.2f} s"
     targets = [t for _, t in g.robot.backend.received if t is not None]
     steps = np.abs(np.diff(np.array(targets), axis=0)).max(axis=1)
-    assert steps.max() <= 0.08, f"a jump of {steps.max():.3f} rad"  # ramp rate × a late tick, or the settle step
+    assert steps.max() <= 0.08, f"a jump of {steps.max():.3f} rad"  # ramp rate × a late tick at most
     np.testing.assert_allclose(targets[-1], first, atol=1e-9)
     assert g.robot.faults.count("robot: invalid") == 0
 

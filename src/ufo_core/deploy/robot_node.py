@@ -33,10 +33,6 @@ from ufo_core.deploy.sim_robot import Backend
 from ufo_core.deploy.wire import Message, MsgType
 from ufo_core.errors import UfoError
 
-#: RAMP ends (RUN begins) once the ramped target is this close to the policy's (rad): the largest step the
-#: switch to RUN can make. A policy moving a joint faster than the ramp rate keeps the robot in RAMP, which
-#: follows it at that rate.
-SETTLE_RAD = 0.05
 #: A lockstep robot republishes its state (new seq, same step) this often while it waits, so that a
 #: subscriber that joined late still sees one.
 LOCKSTEP_REPEAT_S = 0.05
@@ -196,7 +192,10 @@ class RobotNode(Node):
 
     @property
     def settle(self) -> float:
-        return min(SETTLE_RAD, self.limits.max_step)
+        """RAMP ends once its time is up and its target is within the rate limit of the policy's: the switch to
+        RUN is then a step RUN's own rate limit allows (a policy whose target moves faster than the ramp rate
+        would otherwise keep the robot in RAMP for good)."""
+        return self.limits.max_step
 
     @property
     def default_pos(self) -> np.ndarray:
