@@ -209,7 +209,7 @@ def test_kill_9_of_the_main_process_damps_within_the_timeout_and_ends_every_node
         os.kill(run.proc.pid, signal.SIGKILL)
         assert run.nodes_gone(), f"nodes left running: {[run.nodes[p] for p in run.nodes if alive(p)]}"
         damped = run.spy.first_damping_after(killed)
-        assert damped is not None, "no damping command after the main process died"
+        assert damped is not None, f"no damping command after the main process died: {run.finish()}"
         print(f"\nkill -9 of ufo deploy: damping {1000 * (damped - killed):.0f} ms later, every node gone")
         assert damped - killed <= TIMING.timeout_s + SLACK_S
         assert not run.spy.pd_since(damped), "PD commands after the damping ones"

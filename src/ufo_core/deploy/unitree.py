@@ -51,6 +51,7 @@ G1_29DOF_MOTORS: dict[str, int] = {
 }
 MOTOR_TABLES: dict[str, dict[str, int]] = {"g1": G1_29DOF_MOTORS}
 COMMAND_HZ = 500.0
+CLOSE_DAMP_S = 0.1
 MODE_PR = 0  # ankles commanded as pitch/roll joints (1 would be the A/B motor pair), the joints policies use
 MOTOR_ON = 1
 
@@ -195,10 +196,11 @@ class UnitreeBackend:
                 "writer_damps": damps}
 
     def close(self) -> None:
-        """Damp, let a few damping commands go out (the robot keeps the last one it got), then stop."""
+        """Damp, let damping commands go out for `CLOSE_DAMP_S` (the robot keeps the last one it got, and
+        DDS delivers asynchronously: a writer deleted at once may take its last samples with it), then stop."""
         if self._thread.is_alive() and self._state is not None:
             self.damp()
-            time.sleep(5.0 / self.settings.command_hz)
+            time.sleep(CLOSE_DAMP_S)
         self._stop.set()
         self._thread.join(1.0)
         close(self._reader, self._writer, self._state_topic, self._cmd_topic, self._dp)
