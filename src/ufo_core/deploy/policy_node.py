@@ -2,9 +2,10 @@
 
 It builds the actor's observation from the contract's layout (`ObservationBuilder`), runs the exported policy
 (ONNX Runtime), refuses an action that is not finite or outside [−1, 1] (the policy's tanh range: anything
-else is a broken network, not a command) and a target the safety check refuses, and sends nothing then: the
-robot's watchdog takes over. Without a live latent (the source or encoder died or stalled) it sends nothing
-either.
+else is a broken network, not a command) and a target the safety check refuses (the rate limit against its
+last command only while the robot, as its state says, is in RUN: in HOLD, RAMP and DAMP the robot ramps onto
+the target itself), and sends nothing then: the robot's watchdog takes over. Without a live latent (the source
+or encoder died or stalled) it sends nothing either.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from ufo_core.deploy.contract import LATENT_INPUT, Contract
 from ufo_core.deploy.link import Publisher, Subscriber
 from ufo_core.deploy.node import Graph, Node, Timing
 from ufo_core.deploy.observation import ObservationBuilder
-from ufo_core.deploy.safety import SafetyLimits, screen_command
+from ufo_core.deploy.safety import Mode, SafetyLimits, screen_command
 from ufo_core.deploy.wire import Message, MsgType
 
 Policy = Callable[[Mapping[str, np.ndarray], np.ndarray], np.ndarray]
@@ -130,7 +131,10 @@ class PolicyNode(Node):
             self.last_command = None
             return True
         processed = np.clip(action, -1.0, 1.0) * self.contract.action.clip
-        target, reason = screen_command(self.contract.joint_targets(action), self.limits, self.last_target)
+        # the rate limit holds between commands the robot runs; elsewhere (HOLD, RAMP, DAMP) the robot ramps
+        running = int(clock[0]) == Mode.RUN
+        target, reason = screen_command(self.contract.joint_targets(action), self.limits,
+                                        self.last_target if running else None)
         if reason is not None:
             self.faults.add("policy: invalid command", reason)
             self.last_command = None

@@ -6,11 +6,11 @@ and push when signed with the run's key, `ufo_core.deploy.control`).
 Real time: the node ticks at the physics rate against absolute deadlines; the newest valid command is applied
 as soon as it arrives, between ticks. Modes (`safety.Mode`): HOLD ramps from the measured pose to the default
 pose over `ramp_s` and holds it; once that ramp has ended and a valid command came, RAMP moves from there onto
-the policy's newest target (over `ramp_s`, at most `ramp_rate` rad/s per joint), then RUN sends the policy's
-targets. A command timeout, invalid commands or a silent robot state damp (DAMP); recovery needs
-`recover_after` consecutive valid commands and a fresh state, and goes through RAMP from the measured pose. A
-robot state silent for `Timing.robot_lost_s` e-stops and ends the node with an error (`ufo deploy` exits
-non-zero).
+the policy's newest target (over `ramp_s`, longer where `ramp_rate` rad/s per joint would be exceeded;
+`safety.Ramp`), then RUN sends the policy's targets. A command timeout, invalid commands or a silent robot
+state damp (DAMP); recovery needs `recover_after` consecutive valid commands and a fresh state, and goes through
+RAMP from the measured pose. A robot state silent for `Timing.robot_lost_s` e-stops and ends the node with an
+error (`ufo deploy` exits non-zero).
 
 Lockstep (tests, `--lockstep`): after publishing a state the node waits for the command answering it, then runs
 the control step's ticks; the result is deterministic (no timing enters it, so there are no ramps: the first
@@ -83,7 +83,7 @@ class RobotNode(Node):
         self.deadline = time.monotonic()
         self.modes = [(self.deadline, Mode.HOLD)]
         if not self.timing.lockstep:
-            self.ramp = self._ramp_from(self.backend.state()["joint_pos"], settle=0.0)
+            self.ramp = self._ramp_from(self.backend.state()["joint_pos"])
 
     def teardown(self) -> None:
         self.backend.damp()  # however the node ends (stop, SIGTERM, a dead parent, a lost robot)
@@ -91,8 +91,8 @@ class RobotNode(Node):
             sock.close()
         self.backend.close()
 
-    def _ramp_from(self, origin: np.ndarray, *, settle: float) -> Ramp:
-        return Ramp(origin, time.monotonic(), duration_s=self.ramp_s, rate=self.ramp_rate, settle=settle)
+    def _ramp_from(self, origin: np.ndarray) -> Ramp:
+        return Ramp(origin, time.monotonic(), duration_s=self.ramp_s, rate=self.ramp_rate)
 
     # ------------------------------------------------------------------ the loop
     def step(self) -> None:
@@ -182,20 +182,13 @@ class RobotNode(Node):
             self.backend.command(self.ramp.at(self.default_pos, time.monotonic()))
             if self.ramp.done and self.goal is not None:
                 self._set_mode(Mode.RAMP)
-                self.ramp = self._ramp_from(self.ramp.current, settle=self.settle)
+                self.ramp = self._ramp_from(self.ramp.current)
         if self.mode == Mode.RAMP:
             target = self.ramp.at(self.goal, time.monotonic())
             self.backend.command(target)
             if self.ramp.done:
                 self.last_target = target
                 self._set_mode(Mode.RUN)
-
-    @property
-    def settle(self) -> float:
-        """RAMP ends once its time is up and its target is within the rate limit of the policy's: the switch to
-        RUN is then a step RUN's own rate limit allows (a policy whose target moves faster than the ramp rate
-        would otherwise keep the robot in RAMP for good)."""
-        return self.limits.max_step
 
     @property
     def default_pos(self) -> np.ndarray:
@@ -237,7 +230,7 @@ class RobotNode(Node):
                 self._set_mode(Mode.RUN)
             else:
                 self._set_mode(Mode.RAMP)
-                self.ramp = self._ramp_from(self.backend.state()["joint_pos"], settle=self.settle)
+                self.ramp = self._ramp_from(self.backend.state()["joint_pos"])
         elif self.mode == Mode.HOLD and self.timing.lockstep:
             self._set_mode(Mode.RUN)
         if self.mode == Mode.RUN:

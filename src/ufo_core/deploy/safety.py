@@ -134,24 +134,24 @@ def check_command(target: np.ndarray, limits: SafetyLimits, reference: np.ndarra
 
 
 class Ramp:
-    """A target that moves from `origin` onto a goal (which may change while it moves) over `duration_s`,
-    never faster than `rate` rad/s per joint: the robot is brought onto a target without a jump, whatever
-    the distance. `done` once its time is up and it is within `settle` rad of the goal (the rate limit of the
-    commands that follow, so that the first of them passes it)."""
+    """A target that moves from `origin` onto a goal (which may change while it moves): interpolated over
+    `duration_s`, stretched where needed so that it moves no joint faster than `rate` rad/s towards the goal
+    it first saw, and on the goal itself at the end (`done`), so that RUN then starts without a jump. A goal
+    that moves meanwhile moves the target by the interpolated share of its own change only."""
 
-    def __init__(self, origin: np.ndarray, now: float, *, duration_s: float = RAMP_S, rate: float = RAMP_RATE,
-                 settle: float = 0.0):
+    def __init__(self, origin: np.ndarray, now: float, *, duration_s: float = RAMP_S, rate: float = RAMP_RATE):
         self.origin = np.array(origin, dtype=np.float64)
         self.current = self.origin.copy()
-        self.start, self.last, self.duration_s, self.rate, self.settle = now, now, duration_s, rate, settle
+        self.start, self.duration_s, self.rate = now, duration_s, rate
+        self.length: float | None = None  # seconds, fixed by the first goal
         self.done = False
 
     def at(self, goal: np.ndarray, now: float) -> np.ndarray:
         """The ramped target for `now` (monotonic seconds)."""
-        share = min(1.0, (now - self.start) / self.duration_s) if self.duration_s > 0 else 1.0
-        wanted = self.origin + share * (np.asarray(goal, dtype=np.float64) - self.origin)
-        room = self.rate * max(0.0, now - self.last)
-        self.current = self.current + np.clip(wanted - self.current, -room, room)
-        self.last = now
-        self.done = share >= 1.0 and float(np.abs(self.current - goal).max()) <= self.settle
+        goal = np.asarray(goal, dtype=np.float64)
+        if self.length is None:
+            self.length = max(self.duration_s, float(np.abs(goal - self.origin).max()) / self.rate)
+        share = min(1.0, (now - self.start) / self.length) if self.length > 0 else 1.0
+        self.current = self.origin + share * (goal - self.origin)
+        self.done = share >= 1.0
         return self.current.copy()
