@@ -68,7 +68,7 @@ E2E_TOL = 1e-6  # rad / m: lockstep and in-process differ in no computation, onl
 TIMING = Timing(timeout_s=0.2, max_age_s=0.1)
 SLACK_S = 0.5
 RECOVER_S = 3.0
-RAMP_S = 0.3  # fault tests: a short ramp, so that recovery (through RAMP) stays within RECOVER_S
+RAMP_S = 0.3  # fault tests: a short ramp (and a fast ramp rate), so that recovery through RAMP stays within RECOVER_S
 
 
 def free_graph() -> Graph:
@@ -431,7 +431,7 @@ def loop(setup):
     policy_graph = Graph(**{**graph.__dict__, "command": free_graph().command})
     link = FaultyLink(policy_graph.command, graph.command)
     cfg = DeployConfig(export=setup.export, model=setup.model, source=f"file:{setup.motion}", graph=graph,
-                       timing=TIMING, max_step=100.0, record=True, loop=True, ramp_s=RAMP_S)
+                       timing=TIMING, max_step=100.0, record=True, loop=True, ramp_s=RAMP_S, ramp_rate=50.0)
     robot, _, encoder, source = build_nodes(cfg)
     flaky = FlakyPolicy(setup.export)
     policy = PolicyNode(policy_graph, TIMING, setup.contract, lambda: flaky, robot.limits)
@@ -627,8 +627,9 @@ print("loaded", sorted({m.split(".")[0] for m in sys.modules} & {"torch", "pydan
 
 def test_the_runtime_runs_without_torch(setup):
     graph = free_graph()
+    links = [graph.frames, graph.latent, graph.state, graph.command, graph.control, graph.status]
     out = subprocess.run([sys.executable, "-c", NO_TORCH, str(setup.export), str(setup.model), str(setup.motion),
-                          *graph.__dict__.values()], capture_output=True, text=True, timeout=90)
+                          *links], capture_output=True, text=True, timeout=90)
     assert out.returncode == 0, out.stderr[-3000:]
     lines = out.stdout.strip().splitlines()
     assert int(lines[-2].split()[1]) >= 50 and lines[-2].endswith("RUN"), out.stdout
