@@ -183,6 +183,24 @@ def retarget(inputs: list[Path] = typer.Argument(..., exists=True, help="Motion 
         raise typer.Exit(1)
 
 
+@app.command("export-synthetic")
+@friendly
+def export_synthetic(out: Path = typer.Argument(..., help="Folder for the CSV files (created)."),
+                     robot: str = typer.Option("g1", "--robot", help="Registered robot."),
+                     seconds: float = typer.Option(4.0, "--seconds", help="Length of each clip.", min=0.5),
+                     fps: float = typer.Option(50.0, "--fps", help="Frame rate of the clips.", min=1.0,
+                                               max=1000.0)) -> None:
+    """Write the robot's embedded synthetic motions (what training falls back to without data) as CSV clips
+    that `ufo deploy --source file:` and `goal:` (and `ufo data import`) read: a first deploy needs no dataset."""
+    from ufo_core.motion.synth import synthesize_default_motions
+    from ufo_core.motion.writer import write_csv
+
+    model = load_robot(robot)
+    out.mkdir(parents=True, exist_ok=True)
+    for clip in synthesize_default_motions(model, fps=fps, seconds=seconds):
+        console.print(str(write_csv(clip, model.spec, out / f"{clip.name.rpartition('/')[2]}.csv")))
+
+
 @app.command("check")
 @friendly
 def check(files: list[Path] = typer.Argument(..., exists=True, help="Motion files or folders."),

@@ -10,7 +10,11 @@ a file training refuses is refused here with the same message.
 
 from __future__ import annotations
 
+import json
+import math
+from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +24,19 @@ from ufo_core.motion.clip import RawMotion
 from ufo_core.motion.readers import CsvSource, NpzSource, PickleSource
 from ufo_core.motion.validate import check_root_height, checked_arrays, frame_rate
 
-READERS = {suffix: reader for reader in (CsvSource(), NpzSource(), PickleSource()) for suffix in reader.suffixes}
+GOALS_FORMAT, GOALS_FORMAT_VERSION = "goal-poses", 1  # ufo_core.eval.goals' file (that module needs pydantic)
+
+
+@cache
+def readers() -> dict[str, Any]:
+    """Suffix → motion reader: the registry's where it can be imported, else the core's built-in ones."""
+    try:
+        from ufo_core.registry import get_registry
+    except ImportError:  # the lean install
+        sources: list[Any] = [CsvSource(), NpzSource(), PickleSource()]
+    else:
+        sources = list(get_registry().items["motion_sources"].values())
+    return {suffix.lower(): reader for reader in sources for suffix in reader.suffixes}
 
 
 def read_frames(path: str | Path, contract: Contract, *, fps: float | None = None,
@@ -40,16 +56,49 @@ def read_frames(path: str | Path, contract: Contract, *, fps: float | None = Non
 
 def read_poses(path: str | Path, contract: Contract) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(root_pos, root_quat, joint_pos) of a goal file: the same layouts and checks as a clip, but one pose
-    is enough, no frame rate is needed (each pose is held) and any root height is allowed (a pose may lie)."""
-    return checked_arrays(_read(path, contract, None), contract.robot, min_frames=1)
+    is enough, no frame rate is needed (each pose is held) and any root height is allowed (a pose may lie). A
+    `.json` file is a goal file of `ufo eval` (`goals.json`)."""
+    raw = _read_goals_json(Path(path), contract) if str(path).lower().endswith(".json") else \
+        _read(path, contract, None)
+    return checked_arrays(raw, contract.robot, min_frames=1)
+
+
+def _read_goals_json(path: Path, contract: Contract) -> RawMotion:
+    """A `goal-poses` JSON file as a raw motion of its goals (joints in the robot's order, as eval writes them)."""
+    try:
+        data = json.loads(path.read_text(), parse_constant=lambda token: math.nan)
+    except OSError as exc:
+        raise MotionDataError(path, f"cannot read the goal file: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise MotionDataError(path, f"not valid JSON: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != GOALS_FORMAT \
+            or data.get("format_version") != GOALS_FORMAT_VERSION:
+        raise MotionDataError(path, f"not a '{GOALS_FORMAT}' file of version {GOALS_FORMAT_VERSION} (a goals.json "
+                                    "written by `ufo eval`); a goal may also be any motion file training reads")
+    goals = data.get("goals")
+    if not isinstance(goals, list) or not goals:
+        raise MotionDataError(path, "field 'goals': a non-empty list of goal poses")
+    rows = []
+    for i, g in enumerate(goals):
+        try:
+            rows.append((float(g["root_height"]), [float(v) for v in g["root_quat"]],
+                         [float(v) for v in g["joint_pos"]]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MotionDataError(path, f"field 'goals.{i}': needs root_height, root_quat (w, x, y, z) and "
+                                        f"joint_pos numbers ({type(exc).__name__}: {exc})") from None
+        if len(rows[-1][1]) != 4 or len(rows[-1][2]) != len(rows[0][2]):
+            raise MotionDataError(path, f"field 'goals.{i}': root_quat needs 4 values and joint_pos as many as goal 0")
+    root_pos = np.array([[0.0, 0.0, h] for h, _, _ in rows])
+    return RawMotion(name=path.stem, path=path, root_pos=root_pos, root_quat=np.array([q for _, q, _ in rows]),
+                     joint_pos=np.array([j for _, _, j in rows]), fps=None)
 
 
 def _read(path: str | Path, contract: Contract, fps: float | None) -> RawMotion:
     file, key = _locate(Path(path))
-    reader = READERS.get(file.suffix.lower())
+    reader = readers().get(file.suffix.lower())
     if reader is None:
         raise MotionDataError(file, f"unknown motion format '{file.suffix}': --source file: and goal: read the "
-                                    f"files training reads ({', '.join(READERS)}; docs/data.md)")
+                                    f"files training reads ({', '.join(readers())}; docs/data.md)")
     raws = reader.read(file, contract.robot, fps=fps)
     if key is None and len(raws) == 1:
         return raws[0]
@@ -70,4 +119,4 @@ def _locate(path: Path) -> tuple[Path, str | None]:
     if path.is_dir():
         raise MotionDataError(path, "is a folder; --source file: and goal: take one motion file")
     raise MotionDataError(path, f"no such file (--source file:PATH and goal:PATH take a motion file: "
-                                f"{', '.join(READERS)})")
+                                f"{', '.join(readers())})")
