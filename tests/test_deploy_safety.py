@@ -102,7 +102,7 @@ class LowCmdSpy:
     """What the robot receives, read here on its own DDS participant: every rt/lowcmd (arrival, q and Kp of
     the contract's joints) and every rt/lowstate (arrival, measured q)."""
 
-    def __init__(self, domain: int, contract: Contract):
+    def __init__(self, domain: int, contract: Contract, motor_order: tuple[str, ...]):
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
 
@@ -111,7 +111,7 @@ class LowCmdSpy:
         from ufo_core.deploy.unitree_hg import LOWCMD_TOPIC, LOWSTATE_TOPIC, LowCmd_, LowState_
 
         self.kinds = (LowCmd_, LowState_)
-        self.motors = motor_indices(contract).tolist()
+        self.motors = motor_indices(contract, motor_order).tolist()
         self.dp = participant(domain, LOOPBACK)
         self.topics = [Topic(self.dp, LOWCMD_TOPIC, LowCmd_), Topic(self.dp, LOWSTATE_TOPIC, LowState_)]
         self.cmd_reader = DataReader(self.dp, self.topics[0], COMMAND_READER_QOS)
@@ -156,7 +156,7 @@ class Deploy:
     def __init__(self, setup: SimpleNamespace, *args: str, ramp_s: float = RAMP_S):
         pytest.importorskip("cyclonedds")
         self.domain = random.randint(100, 200)
-        self.spy = LowCmdSpy(self.domain, setup.contract)
+        self.spy = LowCmdSpy(self.domain, setup.contract, DeployModel(setup.model, setup.contract).motor_order)
         cmd = [sys.executable, "-m", "ufo_core", "deploy", "--export", str(setup.export), "--robot-model",
                str(setup.model), "--source", f"file:{setup.motion}", "--loop", "--target", "sim", "--transport",
                "dds", "--dds-domain", str(self.domain), "--base-port", str(free_base_port()), "--timeout-ms",
@@ -334,7 +334,7 @@ def dds_graph(setup):
                        timing=timing, max_step=100.0, loop=True, target="sim", transport="dds", dds_domain=domain,
                        ramp_s=RAMP_S)
     nodes = build_nodes(cfg)
-    spy = LowCmdSpy(domain, setup.contract)
+    spy = LowCmdSpy(domain, setup.contract, DeployModel(setup.model, setup.contract).motor_order)
     supervisor = Supervisor(graph, cfg.control_key)
     runtime = Runtime(nodes, processes=True)
     runtime.start()

@@ -33,9 +33,10 @@ from ufo_core.deploy.dds import LOOPBACK, close, participant
 from ufo_core.deploy.dds_sim import SIM_MODE_MACHINE, DdsSimRobot
 from ufo_core.deploy.node import Timing
 from ufo_core.deploy.policy_node import PolicyNode, load_policy
+from ufo_core.deploy.robot_model import DeployModel
 from ufo_core.deploy.runtime import DeployConfig, Runtime, Supervisor, build_nodes
 from ufo_core.deploy.sim_robot import SimRobot
-from ufo_core.deploy.unitree import G1_29DOF_MOTORS, UnitreeBackend, UnitreeError, UnitreeSettings, motor_indices
+from ufo_core.deploy.unitree import UnitreeBackend, UnitreeError, UnitreeSettings, motor_indices
 from ufo_core.deploy.unitree_hg import (
     LOWCMD_TOPIC,
     IMUState_,
@@ -154,17 +155,29 @@ def setup(tmp_path_factory) -> SimpleNamespace:
     return deploy_setup(tmp_path_factory)
 
 
+#: G1 29-DoF: joint name → motor index in `LowCmd_.motor_cmd`, written here from Unitree's public SDK
+#: (`G1JointIndex` in unitree_sdk2_python `example/g1/low_level/g1_low_level_example.py`), independently of
+#: the `g1` robot plugin's `dds_motor_order`, which the deploy model bundle carries.
+G1_29DOF_MOTORS = {f"{side}_{part}_joint": base + i for side, base in (("left", 0), ("right", 6))
+                   for i, part in enumerate(("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll"))}
+G1_29DOF_MOTORS |= {"waist_yaw_joint": 12, "waist_roll_joint": 13, "waist_pitch_joint": 14}
+G1_29DOF_MOTORS |= {f"{side}_{part}_joint": base + i for side, base in (("left", 15), ("right", 22))
+                    for i, part in enumerate(("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow",
+                                              "wrist_roll", "wrist_pitch", "wrist_yaw"))}
+
+
 def test_g1_joint_map_follows_unitrees_motor_order_and_refuses_what_it_cannot_drive(setup):
     c = setup.contract
-    assert motor_indices(c).tolist() == [G1_29DOF_MOTORS[j] for j in c.robot.joint_names]
+    motors = DeployModel(setup.model, c).motor_order  # from the robot plugin, through the bundle
+    assert motor_indices(c, motors).tolist() == [G1_29DOF_MOTORS[j] for j in c.robot.joint_names]
     assert sorted(G1_29DOF_MOTORS.values()) == list(range(29))
     order = [*c.robot.joint_names[1:], c.robot.joint_names[0]]  # another joint order maps to other motors
-    assert motor_indices(replace(c, robot=replace(c.robot, joint_names=tuple(order))))[-1] == 0
+    assert motor_indices(replace(c, robot=replace(c.robot, joint_names=tuple(order))), motors)[-1] == 0
     renamed = replace(c, robot=replace(c.robot, joint_names=("hip", *c.robot.joint_names[1:])))
     with pytest.raises(ContractError, match=r"\['hip'\] are not motors of Unitree's g1"):
-        motor_indices(renamed)
-    with pytest.raises(ContractError, match="has no Unitree motor table"):
-        motor_indices(replace(c, robot=replace(c.robot, name="k1")))
+        motor_indices(renamed, motors)
+    with pytest.raises(ContractError, match="has no low-level motor order"):
+        motor_indices(replace(c, robot=replace(c.robot, name="k1")), ())
 
 
 # ---------------------------------------------------------------------------------------------- over DDS
@@ -337,7 +350,7 @@ def test_backend_sends_nothing_before_mode_machine_is_known_and_damps_on_its_own
     topic = Topic(dp, LOWCMD_TOPIC, LowCmd_)
     spy = DataReader(dp, topic)
     settings = UnitreeSettings(domain_id=DOMAIN_LOCAL, interface=LOOPBACK, timeout_s=TIMING.timeout_s,
-                               state_timeout_s=0.5, ramp_s=0.2)
+                               state_timeout_s=0.5, ramp_s=0.2, motor_order=DeployModel(setup.model, c).motor_order)
     try:
         with pytest.raises(UnitreeError, match=r"no rt/lowstate message .* mode_machine is unknown"):
             UnitreeBackend(c, settings)

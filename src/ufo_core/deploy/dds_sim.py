@@ -62,7 +62,7 @@ class DdsSimRobot(Node):
         from cyclonedds.topic import Topic
 
         self.sim = self.make_sim()
-        self.motors = motor_indices(self.sim.model.contract)
+        self.motors = motor_indices(self.sim.model.contract, self.sim.model.motor_order)
         self.dp = participant(self.domain_id, self.interface)
         self.cmd_topic = Topic(self.dp, LOWCMD_TOPIC, LowCmd_)
         self.state_topic = Topic(self.dp, LOWSTATE_TOPIC, LowState_)

@@ -41,5 +41,6 @@ def write_deploy_model(contract: Contract, out: str | Path) -> Path:
                  ext_parents=np.array([e.parent for e in ext], dtype=str),
                  ext_offsets=np.array([e.offset for e in ext], dtype=np.float64).reshape(-1, 3),
                  robot_name=np.array(robot.spec.name), action_clip=np.array(float(robot.spec.action.clip)),
-                 action_scale=np.asarray(robot.spec.action_scale, dtype=np.float64))
+                 action_scale=np.asarray(robot.spec.action_scale, dtype=np.float64),
+                 motor_order=np.array(list(robot.spec.dds_motor_order), dtype=str))
     return out

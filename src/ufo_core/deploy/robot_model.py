@@ -8,7 +8,8 @@ the same PD actuators, armature, friction, solver and colliders as training), th
 with (the contract's `control.colliders`, checked on load: a bundle of another style would simulate a contact
 model the policy never saw), the standing pose, the joint limits, and the extended bodies (parent and offset)
 that the contract's body list names. It also records the robot spec's action rule (`action_clip`,
-`action_scale`) and name, so that every node checks the export's contract against the robot when it loads the
+`action_scale`), name and low-level motor order (`motor_order`, the spec's `dds_motor_order`, which the
+`unitree` backend maps joints by), so that every node checks the export's contract against the robot when it loads the
 bundle (`check_contract`): the gains and effort limits against the compiled PD actuators, the default pose
 against the bundle's, the action rule against the spec's. An export whose contract says other gains, another
 clip or another robot is refused there, on the robot's computer, without the robot spec.
@@ -27,7 +28,7 @@ from ufo_core.deploy.observation import quat_rotate_inverse
 
 ACTUATOR_PREFIX = "pd_"
 BUNDLE_KEYS = ("mjb", "mujoco_version", "colliders", "default_qpos", "joint_limits", "ext_names", "ext_parents",
-               "ext_offsets", "robot_name", "action_clip", "action_scale")
+               "ext_offsets", "robot_name", "action_clip", "action_scale", "motor_order")
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,7 @@ class DeployModel:
         self.actuators = np.asarray(actuators)
         self.joint_limits = data["joint_limits"].astype(np.float64)  # (n, 2): the spec's, else the MJCF's
         self.default_qpos = data["default_qpos"].astype(np.float64)
+        self.motor_order = tuple(str(j) for j in data["motor_order"])  # the spec's dds_motor_order
         extended = {str(name): (str(parent), offset) for name, parent, offset
                     in zip(data["ext_names"], data["ext_parents"], data["ext_offsets"], strict=True)}
         self.bodies: list[tuple[int, np.ndarray | None]] = []  # (body id, offset in it for an extended body)

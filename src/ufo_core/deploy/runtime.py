@@ -92,7 +92,8 @@ class DeployConfig:
             raise UfoError("the control key must have at least 16 bytes")
 
 
-def _robot_backend(cfg: DeployConfig, contract: Contract) -> tuple[Callable[[], Backend], Node | None]:
+def _robot_backend(cfg: DeployConfig, contract: Contract,
+                   motor_order: tuple[str, ...]) -> tuple[Callable[[], Backend], Node | None]:
     """The robot node's backend factory (picklable), and the DDS sim robot node when the sim speaks DDS."""
     contract_path = cfg.export / CONTRACT_FILE
     sim = functools.partial(SimRobot.open, cfg.model, contract_path, cfg.record)
@@ -109,9 +110,10 @@ def _robot_backend(cfg: DeployConfig, contract: Contract) -> tuple[Callable[[], 
     from ufo_core.deploy.dds import LOOPBACK
     from ufo_core.deploy.unitree import UnitreeBackend, UnitreeSettings, motor_indices
 
-    motor_indices(contract)  # refuse an unmapped robot here, before any node starts
+    motor_indices(contract, motor_order)  # refuse an unmapped robot here, before any node starts
     interface = cfg.dds_interface if cfg.target == "unitree" else cfg.dds_interface or LOOPBACK
-    settings = UnitreeSettings(domain_id=cfg.dds_domain, interface=interface, timeout_s=cfg.timing.timeout_s)
+    settings = UnitreeSettings(domain_id=cfg.dds_domain, interface=interface, timeout_s=cfg.timing.timeout_s,
+                               motor_order=motor_order)
     backend = functools.partial(UnitreeBackend.open, str(contract_path), settings)
     if cfg.target == "unitree":
         return backend, None
@@ -139,7 +141,7 @@ def build_nodes(cfg: DeployConfig) -> list[Node]:
         source = SourceNode(cfg.graph, cfg.timing, frames=frames, loop=cfg.loop)
     else:
         raise SourceError(f"--source {cfg.source!r}: use file:MOTION, goal:POSES or teleop:ADDRESS")
-    backend, dds_sim = _robot_backend(cfg, contract)
+    backend, dds_sim = _robot_backend(cfg, contract, model.motor_order)
     nodes = [
         RobotNode(cfg.graph, cfg.timing, backend, limits, key=cfg.control_key, verify=verify, ramp_s=cfg.ramp_s,
                   ramp_rate=cfg.ramp_rate),

@@ -34,22 +34,6 @@ from ufo_core.deploy.dds import COMMAND_WRITER_QOS, DEFAULT_DOMAIN, STATE_READER
 from ufo_core.deploy.unitree_hg import LOWCMD_TOPIC, LOWSTATE_TOPIC, NUM_MOTORS, LowCmd_, LowState_, MotorCmd_, signed
 from ufo_core.errors import UfoError
 
-#: G1 29-DoF: joint name → motor index in `LowCmd_.motor_cmd` / `LowState_.motor_state`. Source: Unitree's
-#: public SDK, `G1JointIndex` in unitree_sdk2_python `example/g1/low_level/g1_low_level_example.py` (the order
-#: of unitree_sdk2's C++ G1 examples too); the names are the G1 URDF/MJCF joint names that ufo's `g1` spec uses.
-G1_29DOF_MOTORS: dict[str, int] = {
-    "left_hip_pitch_joint": 0, "left_hip_roll_joint": 1, "left_hip_yaw_joint": 2, "left_knee_joint": 3,
-    "left_ankle_pitch_joint": 4, "left_ankle_roll_joint": 5,
-    "right_hip_pitch_joint": 6, "right_hip_roll_joint": 7, "right_hip_yaw_joint": 8, "right_knee_joint": 9,
-    "right_ankle_pitch_joint": 10, "right_ankle_roll_joint": 11,
-    "waist_yaw_joint": 12, "waist_roll_joint": 13, "waist_pitch_joint": 14,
-    "left_shoulder_pitch_joint": 15, "left_shoulder_roll_joint": 16, "left_shoulder_yaw_joint": 17,
-    "left_elbow_joint": 18, "left_wrist_roll_joint": 19, "left_wrist_pitch_joint": 20, "left_wrist_yaw_joint": 21,
-    "right_shoulder_pitch_joint": 22, "right_shoulder_roll_joint": 23, "right_shoulder_yaw_joint": 24,
-    "right_elbow_joint": 25, "right_wrist_roll_joint": 26, "right_wrist_pitch_joint": 27,
-    "right_wrist_yaw_joint": 28,
-}
-MOTOR_TABLES: dict[str, dict[str, int]] = {"g1": G1_29DOF_MOTORS}
 COMMAND_HZ = 500.0
 CLOSE_DAMP_S = 0.1
 MODE_PR = 0  # ankles commanded as pitch/roll joints (1 would be the A/B motor pair), the joints policies use
@@ -60,14 +44,16 @@ class UnitreeError(UfoError):
     """The Unitree backend cannot drive the robot as asked (no state from the robot, an unmapped joint)."""
 
 
-def motor_indices(contract: Contract) -> np.ndarray:
-    """The robot's motor index of each contract joint, in the contract's order. Every motor of the table must
-    be driven: a motor nobody commands would be sent mode 0 (off) and hang limp."""
+def motor_indices(contract: Contract, motor_order: tuple[str, ...]) -> np.ndarray:
+    """The robot's motor index of each contract joint, in the contract's order, from the robot spec's
+    `dds_motor_order` (carried by the deploy model bundle). Every motor must be driven: a motor nobody commands
+    would be sent mode 0 (off) and hang limp."""
     name = contract.robot.name
-    table = MOTOR_TABLES.get(name)
-    if table is None:
-        raise ContractError(f"robot '{name}' has no Unitree motor table; the unitree backend drives "
-                            f"{sorted(MOTOR_TABLES)} (add the robot's table to ufo_core.deploy.unitree.MOTOR_TABLES)")
+    if not motor_order:
+        raise ContractError(f"robot '{name}' has no low-level motor order (its robot spec's dds_motor_order is "
+                            "empty), so the unitree backend cannot drive it: add it to the robot plugin's spec and "
+                            "write the deploy model again (`ufo deploy --write-model`)")
+    table = {joint: i for i, joint in enumerate(motor_order)}
     joints = list(contract.robot.joint_names)
     unknown = [j for j in joints if j not in table]
     if unknown:
@@ -90,6 +76,7 @@ class UnitreeSettings:
     state_timeout_s: float = 5.0  # how long to wait for the robot's first LowState
     ramp_s: float = 2.0  # HOLD: time to move the target from the measured pose to the default pose
     command_hz: float = COMMAND_HZ
+    motor_order: tuple[str, ...] = ()  # joint names by motor index: the deploy model's `motor_order`
 
 
 class UnitreeBackend:
@@ -97,7 +84,7 @@ class UnitreeBackend:
 
     def __init__(self, contract: Contract, settings: UnitreeSettings):
         c = contract
-        self.settings, self.motors = settings, motor_indices(c)
+        self.settings, self.motors = settings, motor_indices(c, settings.motor_order)
         self.kp, self.kd = np.asarray(c.robot.kp, dtype=np.float64), np.asarray(c.robot.kd, dtype=np.float64)
         self.default = self.default_pos = np.asarray(c.robot.default_pos, dtype=np.float64)
         # the robot node ticks at the physics rate to poll its command link; the robot's own clock is its own

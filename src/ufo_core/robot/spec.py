@@ -172,6 +172,10 @@ class RobotSpec(StrictModel):
     action: ActionRule = ActionRule()
     standing_height: PositiveFloat
     review_status: Literal["reviewed", "draft"] = "reviewed"
+    dds_motor_order: list[str] = []
+    """Joint names in the motor-index order of the robot's low-level DDS interface (Unitree's
+    `LowCmd_.motor_cmd`), for `ufo deploy --target unitree`; empty for a robot without one. The deploy model
+    bundle carries it to the robot's computer (`ufo_core.deploy.unitree.motor_indices`)."""
 
     @model_validator(mode="after")
     def _consistent_names(self) -> RobotSpec:
@@ -186,6 +190,9 @@ class RobotSpec(StrictModel):
         for j in self.ankle_roll_joints:
             if j not in known:
                 raise ValueError(f"ankle_roll_joints: '{j}' is not one of the joints")
+        motors = self.dds_motor_order
+        if [j for j in motors if j not in known] or len(set(motors)) != len(motors):
+            raise ValueError(f"dds_motor_order: {motors} must name joints of the spec, each once")
         ext = [e.name for e in self.extended_bodies]
         if len(set(ext)) != len(ext):
             raise ValueError("duplicate extended body names")

@@ -56,4 +56,7 @@ def g1_spec() -> RobotSpec:
         extended_bodies=[ExtendedBody(name="head_link", parent="torso_link", offset=[0.0, 0.0, 0.35])],
         ankle_roll_joints=["left_ankle_roll_joint", "right_ankle_roll_joint"],
         standing_height=0.785,
+        # Unitree's motor indices 0-28 (`G1JointIndex` in unitree_sdk2_python's example/g1/low_level/
+        # g1_low_level_example.py, the order of the C++ G1 examples): the order the joints are listed in here
+        dds_motor_order=[j.name for j in joints],
     )
