@@ -92,7 +92,7 @@ class RobotNode(Node):
         self.backend.close()
 
     def _ramp_from(self, origin: np.ndarray) -> Ramp:
-        return Ramp(origin, time.monotonic(), duration_s=self.ramp_s, rate=self.ramp_rate)
+        return Ramp(self.limits.clamp(origin), time.monotonic(), duration_s=self.ramp_s, rate=self.ramp_rate)
 
     # ------------------------------------------------------------------ the loop
     def step(self) -> None:
@@ -179,7 +179,7 @@ class RobotNode(Node):
     def _drive(self) -> None:
         """HOLD and RAMP: the ramped target, every tick; RAMP becomes RUN once on the policy's target."""
         if self.mode == Mode.HOLD:
-            self.backend.command(self.ramp.at(self.default_pos, time.monotonic()))
+            self.backend.command(self.ramp.at(self.limits.clamp(self.default_pos), time.monotonic()))
             if self.ramp.done and self.goal is not None:
                 self._set_mode(Mode.RAMP)
                 self.ramp = self._ramp_from(self.ramp.current)

@@ -83,6 +83,13 @@ class SafetyLimits:
     def clamps(self) -> bool:
         return self.clamp_lower is not None and self.clamp_upper is not None
 
+    def clamp(self, target: np.ndarray) -> np.ndarray:
+        """`target` within what may be sent: the clamping range, else the accepted one. A ramp starts at the
+        measured pose clamped so: a joint pressed past its range is not a target to send."""
+        if self.clamps:
+            return np.clip(target, self.clamp_lower, self.clamp_upper)
+        return np.clip(target, self.lower, self.upper)
+
     @classmethod
     def for_contract(cls, contract: Contract, joint_limits: np.ndarray, *, max_step: float, margin: float = 0.0,
                      clamp: bool = True) -> SafetyLimits:
@@ -117,8 +124,7 @@ def screen_command(target: np.ndarray, limits: SafetyLimits,
         i = out[0]
         return None, (f"target {target[i]:.3f} of joint #{i} outside [{limits.lower[i]:.3f}, {limits.upper[i]:.3f}]"
                       f"{f' (and {out.size - 1} more)' if out.size > 1 else ''}")
-    if limits.clamps:
-        target = np.clip(target, limits.clamp_lower, limits.clamp_upper)
+    target = limits.clamp(target)
     if reference is not None:
         jump = np.abs(target - reference)
         if jump.max() > limits.max_step:
