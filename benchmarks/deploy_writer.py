@@ -29,6 +29,7 @@ from ufo_core.deploy.contract import CONTRACT_FILE, Contract
 from ufo_core.deploy.dds import LOOPBACK
 from ufo_core.deploy.dds_sim import DdsSimRobot
 from ufo_core.deploy.node import Graph, Timing
+from ufo_core.deploy.robot_model import DeployModel
 from ufo_core.deploy.runtime import Runtime, Supervisor
 from ufo_core.deploy.sim_robot import SimRobot
 from ufo_core.deploy.unitree import UnitreeBackend, UnitreeSettings
@@ -52,7 +53,8 @@ def measure(contract: Contract, export: Path, model: Path, seconds: float, load:
     runtime = Runtime([sim], processes=True)
     runtime.start()
     backend = UnitreeBackend(contract, UnitreeSettings(domain_id=domain, interface=LOOPBACK, timeout_s=0.1,
-                                                       state_timeout_s=30.0))
+                                                       state_timeout_s=30.0,
+                                                       motor_order=DeployModel(model, contract).motor_order))
     for p in spinners:
         p.start()
     feeding = threading.Event()

@@ -31,7 +31,7 @@ import numpy as np
 
 from ufo_core.deploy.contract import Contract, ContractError
 from ufo_core.deploy.dds import COMMAND_WRITER_QOS, DEFAULT_DOMAIN, STATE_READER_QOS, close, participant
-from ufo_core.deploy.unitree_hg import LOWCMD_TOPIC, LOWSTATE_TOPIC, NUM_MOTORS, LowCmd_, LowState_, MotorCmd_, signed
+from ufo_core.deploy.unitree_hg import LOWCMD_TOPIC, LOWSTATE_TOPIC, LowCmd_, LowState_, signed
 from ufo_core.errors import UfoError
 
 COMMAND_HZ = 500.0
@@ -102,6 +102,11 @@ class UnitreeBackend:
         self._latched = False  # the writer damped by itself: targets are ignored until `damp`
         self._send_times: deque[tuple[float, bool]] = deque(maxlen=2 * int(settings.command_hz))  # (time, damping)
         self._error: BaseException | None = None
+        self._msg = LowCmd_(mode_pr=MODE_PR)
+        self._driven = [self._msg.motor_cmd[i] for i in self.motors.tolist()]
+        for cmd, kd in zip(self._driven, self.kd.tolist(), strict=True):
+            cmd.mode, cmd.kd = MOTOR_ON, kd
+        self._kp_list, self._zero_kp = self.kp.tolist(), [0.0] * len(self.motors)
         self._dp = participant(settings.domain_id, settings.interface)
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
@@ -235,7 +240,7 @@ class UnitreeBackend:
                 self._latched = True
                 self.watchdog_damps += 1
             kind, target = self._kind, self._target
-        kp = self.kp
+        kp = self._kp_list
         if kind == "hold":
             if self._hold is None:
                 self._hold = (now, np.array([measured[i].q for i in self.motors]))
@@ -243,9 +248,11 @@ class UnitreeBackend:
             ratio = min(1.0, (now - start) / self.settings.ramp_s) if self.settings.ramp_s > 0 else 1.0
             target = origin + ratio * (self.default - origin)
         elif kind == "damp":
-            kp = np.zeros_like(self.kp)
-        motor_cmd = [MotorCmd_() for _ in range(NUM_MOTORS)]
+            kp = self._zero_kp
+        # one message, made once and refilled each tick: the loop allocates no message objects
+        msg = self._msg
+        msg.mode_machine = machine
         q = target.tolist() if kind != "damp" else [measured[i].q for i in self.motors]
-        for i, qi, kpi, kdi in zip(self.motors.tolist(), q, kp.tolist(), self.kd.tolist(), strict=True):
-            motor_cmd[i] = MotorCmd_(mode=MOTOR_ON, q=qi, dq=0.0, tau=0.0, kp=kpi, kd=kdi)
-        return signed(LowCmd_(mode_pr=MODE_PR, mode_machine=machine, motor_cmd=motor_cmd))
+        for cmd, qi, kpi in zip(self._driven, q, kp, strict=True):
+            cmd.q, cmd.kp = qi, kpi
+        return signed(msg)
