@@ -460,7 +460,8 @@ def test_nan_future_and_oversized_messages_are_dropped_and_the_node_lives_on(rob
     stream(g, target, 2 * RAMP_S + 1.0)
     assert g.robot.mode == Mode.RUN and not g.runtime.dead()  # still running, status still sent
     # four 64 MiB messages on the control port (the robot binds it; anyone local may connect), then an e-stop
-    flood = zmq.Context.instance().socket(zmq.PUB)
+    flood_context = zmq.Context()  # its own I/O thread, as another process would have
+    flood = flood_context.socket(zmq.PUB)
     flood.connect(g.graph.control)
     try:
         time.sleep(0.3)
@@ -470,6 +471,7 @@ def test_nan_future_and_oversized_messages_are_dropped_and_the_node_lives_on(rob
         took = wait_for(lambda: g.robot.mode == Mode.ESTOP, 5.0)
     finally:
         flood.close(0)
+        flood_context.term()
     print(f"\ne-stop {1000 * (took if took is not None else np.inf):.0f} ms after 4 × 64 MiB on the control port "
           f"(limit {MAX_MESSAGE_BYTES >> 20} MiB per message)")
     assert took is not None and took <= SLACK_S
@@ -600,3 +602,32 @@ def test_a_taken_port_is_one_line_naming_it_and_the_option(setup):
             Supervisor(graph, control.new_key())
     finally:
         taken.close()
+
+
+def test_the_control_port_bound_beyond_loopback_takes_an_e_stop_and_a_keyed_release(setup, tmp_path):
+    """`--control-host` with `--control-key-file`: the robot's control port also listens on another address
+    (here 127.0.0.2, as a second machine would reach the robot's NIC); an e-stop from there is obeyed, and a
+    release signed with the key file's key is too."""
+    key_file = tmp_path / "control.key"
+    key = control.read_key(key_file)
+    assert oct(key_file.stat().st_mode & 0o777) == "0o600" and control.read_key(key_file) == key
+    base = free_base_port()
+    graph = Graph.tcp(base_port=base, control_host="127.0.0.2")
+    cfg = DeployConfig(export=setup.export, model=setup.model, source=f"file:{setup.motion}", graph=graph,
+                       timing=TIMING, record=True, ramp_s=RAMP_S, control_key=key)
+    robot = build_nodes(cfg)[0]
+    states = Subscriber("test ← state", graph.state, MsgType.STATE, robot.faults, timeout_s=1.0)
+    remote = Publisher(f"tcp://127.0.0.2:{base + 4}", bind=False)
+    try:
+        with Runtime([robot], processes=False, start_timeout_s=30):
+            def estopped() -> bool:  # sent until the connection is up (a message sent before it is lost)
+                if robot.mode == Mode.ESTOP:
+                    return True
+                remote.send(MsgType.CONTROL, text={"op": "estop", "by": "second machine"})
+                return False
+            assert wait_for(estopped, 5.0) is not None
+            remote.send(MsgType.CONTROL, text=control.sign(control.read_key(key_file), "release"))
+            assert wait_for(lambda: robot.mode == Mode.DAMP, 2.0) is not None
+    finally:
+        remote.close()
+        states.close()

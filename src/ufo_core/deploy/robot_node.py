@@ -65,8 +65,7 @@ class RobotNode(Node):
         self.out = Publisher(self.graph.state)
         self.commands = Subscriber("robot ← command", self.graph.command, MsgType.COMMAND, self.faults,
                                    timeout_s=t.timeout_s, max_age_s=t.max_age_s)
-        self.control = Subscriber("robot ← control", self.graph.control_bind or self.graph.control, MsgType.CONTROL,
-                                  self.faults,
+        self.control = Subscriber("robot ← control", self._control_addresses(), MsgType.CONTROL, self.faults,
                                   timeout_s=float("inf"), bind=True)
         self.last_target: np.ndarray | None = None
         self.goal: np.ndarray | None = None  # the policy's newest valid target (what RAMP moves onto)
@@ -78,6 +77,14 @@ class RobotNode(Node):
 
     def outputs(self) -> list[tuple[str, Publisher, str]]:
         return [("state", self.out, "policy")]
+
+    def _control_addresses(self) -> list[str]:
+        """Where the control port is bound: loopback, and `control_bind` too (`--control-host`); a wildcard
+        address covers loopback itself."""
+        bind = self.graph.control_bind
+        if bind is None:
+            return [self.graph.control]
+        return [bind] if bind.startswith(("tcp://0.0.0.0:", "tcp://*:")) else [self.graph.control, bind]
 
     def begin(self) -> None:
         self.deadline = time.monotonic()
