@@ -177,9 +177,10 @@ class RobotNode(Node):
                             f"(e-stop after {self.timing.robot_lost_s:g} s; --robot-lost-s changes it)")
             if self.mode != Mode.ESTOP:
                 self._set_mode(Mode.DAMP)
-        if age > self.timing.robot_lost_s and self.mode != Mode.ESTOP:
+        if age > self.timing.robot_lost_s:  # e-stopped already or not: the run ends
             self.faults.add("robot: lost", f"no robot state for {age:.1f} s: e-stop, ending the run")
-            self._set_mode(Mode.ESTOP)
+            if self.mode != Mode.ESTOP:
+                self._set_mode(Mode.ESTOP)
             raise RobotLost(f"no robot state for {age:.1f} s (--robot-lost-s {self.timing.robot_lost_s:g}): the "
                             "robot was e-stopped; check its power, network cable and --interface")
 
