@@ -60,8 +60,9 @@ class DeployModel:
             with np.load(self.path, allow_pickle=False) as bundle:
                 missing = [k for k in BUNDLE_KEYS if k not in bundle.files]
                 if "mjb" in bundle.files and missing:
+                    what = "its collider style" if "colliders" in missing else ", ".join(missing)
                     raise ContractError(f"{self.path}: a deploy model bundle written by an older ufo (it does not "
-                                        f"record {', '.join(missing)}); {fix}")
+                                        f"record {what}); {fix}")
                 data = {k: bundle[k] for k in BUNDLE_KEYS}
             self.model = mujoco.MjModel.from_binary_path("model.mjb", {"model.mjb": data["mjb"].tobytes()})
         except ContractError:
