@@ -161,8 +161,14 @@ class RobotNode(Node):
         return answered
 
     def _watch_state(self) -> None:
-        """A robot state older than the link timeout is a lost robot: damp, stop publishing states, and past
-        `robot_lost_s` e-stop and end."""
+        """A backend that damped by itself is followed into DAMP. A robot state older than the link timeout is
+        a lost robot: damp, stop publishing states, and past `robot_lost_s` e-stop and end."""
+        if self.mode in (Mode.RUN, Mode.RAMP) and self.backend.self_damped():
+            # the backend's own watchdog damped (this loop stalled past the timeout): it ignores targets until
+            # this node damps too, then recovery ramps from the measured pose
+            self.faults.add("robot: backend damped", "the backend's watchdog damped the robot (this node was "
+                            "late): damping, then ramping from the measured pose")
+            self._set_mode(Mode.DAMP)
         age = self.backend.state_age_s()
         now = time.monotonic()
         if age <= self.timing.timeout_s:

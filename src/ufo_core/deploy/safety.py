@@ -143,12 +143,16 @@ class Ramp:
     """A target that moves from `origin` onto a goal (which may change while it moves): interpolated over
     `duration_s`, stretched where needed so that it moves no joint faster than `rate` rad/s towards the goal
     it first saw, and on the goal itself at the end (`done`), so that RUN then starts without a jump. A goal
-    that moves meanwhile moves the target by the interpolated share of its own change only."""
+    that moves meanwhile moves the target by the interpolated share of its own change only. The ramp's clock
+    advances by at most `max_step_s` per call: a caller descheduled for a while resumes where it stopped,
+    not further along the ramp (which would be a jump)."""
 
-    def __init__(self, origin: np.ndarray, now: float, *, duration_s: float = RAMP_S, rate: float = RAMP_RATE):
+    def __init__(self, origin: np.ndarray, now: float, *, duration_s: float = RAMP_S, rate: float = RAMP_RATE,
+                 max_step_s: float = 0.02):
         self.origin = np.array(origin, dtype=np.float64)
         self.current = self.origin.copy()
-        self.start, self.duration_s, self.rate = now, duration_s, rate
+        self.last, self.elapsed, self.max_step_s = now, 0.0, max_step_s
+        self.duration_s, self.rate = duration_s, rate
         self.length: float | None = None  # seconds, fixed by the first goal
         self.done = False
 
@@ -157,7 +161,9 @@ class Ramp:
         goal = np.asarray(goal, dtype=np.float64)
         if self.length is None:
             self.length = max(self.duration_s, float(np.abs(goal - self.origin).max()) / self.rate)
-        share = min(1.0, (now - self.start) / self.length) if self.length > 0 else 1.0
+        self.elapsed += min(max(0.0, now - self.last), self.max_step_s)
+        self.last = now
+        share = min(1.0, self.elapsed / self.length) if self.length > 0 else 1.0
         self.current = self.origin + share * (goal - self.origin)
         self.done = share >= 1.0
         return self.current.copy()

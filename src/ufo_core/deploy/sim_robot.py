@@ -39,6 +39,10 @@ class Backend(Protocol):
         """PD to these joint targets (already checked by the safety filter)."""
         ...
 
+    def self_damped(self) -> bool:
+        """Whether the backend damps by its own watchdog and ignores targets until `damp` is called."""
+        ...
+
     def damp(self) -> None:
         """Kp 0, the contract's Kd, target velocity 0, until the next command."""
         ...
@@ -101,6 +105,10 @@ class SimRobot:
     def state_age_s(self) -> float:
         """Zero: the simulation lives in this process, its state is always the current one."""
         return 0.0
+
+    def self_damped(self) -> bool:
+        """Never: the sim has no watchdog of its own (the robot node's is the one)."""
+        return False
 
     def command(self, targets: np.ndarray) -> None:
         self._set_pd(self._gain, self._bias)

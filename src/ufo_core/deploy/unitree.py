@@ -151,6 +151,10 @@ class UnitreeBackend:
         with self._lock:
             return time.monotonic() - self._state_time
 
+    def self_damped(self) -> bool:
+        with self._lock:
+            return self._latched
+
     def command(self, targets: np.ndarray) -> None:
         with self._lock:
             if self._latched:
