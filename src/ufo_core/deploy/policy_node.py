@@ -2,9 +2,10 @@
 
 It builds the actor's observation from the contract's layout (`ObservationBuilder`), runs the exported policy
 (ONNX Runtime), refuses an action that is not finite or outside [−1, 1] (the policy's tanh range: anything
-else is a broken network, not a command) and a target the safety check refuses, and sends nothing then: the
-robot's watchdog takes over. Without a live latent (the source or encoder died or stalled) it sends nothing
-either.
+else is a broken network, not a command) and a target the safety check refuses (the rate limit against its
+last command only while the robot, as its state says, is in RUN: in HOLD, RAMP and DAMP the robot ramps onto
+the target itself), and sends nothing then: the robot's watchdog takes over. Without a live latent (the source
+or encoder died or stalled) it sends nothing either.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from ufo_core.deploy.contract import LATENT_INPUT, Contract
 from ufo_core.deploy.link import Publisher, Subscriber
 from ufo_core.deploy.node import Graph, Node, Timing
 from ufo_core.deploy.observation import ObservationBuilder
-from ufo_core.deploy.safety import SafetyLimits, check_command
+from ufo_core.deploy.safety import Mode, SafetyLimits, screen_command
 from ufo_core.deploy.wire import Message, MsgType
 
 Policy = Callable[[Mapping[str, np.ndarray], np.ndarray], np.ndarray]
@@ -37,14 +38,17 @@ class PolicyNode(Node):
     name = "policy"
 
     def __init__(self, graph: Graph, timing: Timing, contract: Contract, policy: Callable[[], Policy],
-                 limits: SafetyLimits):
+                 limits: SafetyLimits, *, verify: Callable[[], object] | None = None):
         super().__init__(graph, timing)
-        self.contract, self.make_policy, self.limits = contract, policy, limits
+        self.contract, self.make_policy, self.limits, self.verify = contract, policy, limits, verify
         self.keys = tuple(p.name for p in contract.policy.inputs if p.name != LATENT_INPUT)
         self.sent = 0
 
     def setup(self) -> None:
         t = self.timing
+        self.limits.check()
+        if self.verify is not None:
+            self.verify()  # the export against the robot's model: gains, clip, rates (ContractError)
         self.policy = self.make_policy()
         self.obs = ObservationBuilder(self.contract)
         self.out = Publisher(self.graph.command)
@@ -127,8 +131,10 @@ class PolicyNode(Node):
             self.last_command = None
             return True
         processed = np.clip(action, -1.0, 1.0) * self.contract.action.clip
-        target = self.contract.joint_targets(action)
-        reason = check_command(target, self.limits, self.last_target)
+        # the rate limit holds between commands the robot runs; elsewhere (HOLD, RAMP, DAMP) the robot ramps
+        running = int(clock[0]) == Mode.RUN
+        target, reason = screen_command(self.contract.joint_targets(action), self.limits,
+                                        self.last_target if running else None)
         if reason is not None:
             self.faults.add("policy: invalid command", reason)
             self.last_command = None
@@ -142,5 +148,6 @@ class PolicyNode(Node):
 
     def status(self) -> dict:
         m = self.states.meter
-        return {"rate_hz": m.rate(), "latency_ms": {"p50": m.latency_ms(50), "p99": m.latency_ms(99)},
+        return {"rate_hz": m.rate(), "gap_p99_ms": m.gap_ms(99),
+                "latency_ms": {"p50": m.latency_ms(50), "p99": m.latency_ms(99)},
                 "latent_hz": self.latents.meter.rate(), "sent": self.sent}

@@ -8,9 +8,15 @@ machine mode (the robot ignores commands with another one).
 
 The writer keeps its own watchdog, the safety layer's rule (docs/deploy.md, "Faults"): a running target not
 renewed within the timeout becomes damping (Kp 0, the contract's Kd, target velocity and torque 0), so the robot
-damps even if the robot node's loop itself stalls; damping also follows when `rt/lowstate` falls silent.
-Before the first command (HOLD) it ramps the PD target from the measured pose to the default pose over
-`ramp_s`, as Unitree's examples do, rather than jumping there.
+damps even if the robot node's loop itself stalls; damping also follows when `rt/lowstate` falls silent. Damping
+the writer chose itself is latched: targets are ignored until the robot node has damped too (`damp`), so that
+PD never resumes at a target older than the outage; the robot node then ramps from the measured pose
+(`ufo_core.deploy.robot_node`). Before the robot node's first target (start-up) the writer ramps the PD target
+from the measured pose to the default pose over `ramp_s`, as Unitree's examples do, rather than jumping there.
+
+Rates are counted, not inferred: `lowcmd_hz` is the number of commands written in the last second, beside the
+p99 and largest gap between them and the share of damping commands (a tick the writer missed lowers the rate,
+where 1/median(gap) would hide it).
 """
 
 from __future__ import annotations
@@ -25,26 +31,11 @@ import numpy as np
 
 from ufo_core.deploy.contract import Contract, ContractError
 from ufo_core.deploy.dds import COMMAND_WRITER_QOS, DEFAULT_DOMAIN, STATE_READER_QOS, close, participant
-from ufo_core.deploy.unitree_hg import LOWCMD_TOPIC, LOWSTATE_TOPIC, NUM_MOTORS, LowCmd_, LowState_, MotorCmd_, signed
+from ufo_core.deploy.unitree_hg import LOWCMD_TOPIC, LOWSTATE_TOPIC, LowCmd_, LowState_, signed
 from ufo_core.errors import UfoError
 
-#: G1 29-DoF: joint name → motor index in `LowCmd_.motor_cmd` / `LowState_.motor_state`. Source: Unitree's
-#: public SDK, `G1JointIndex` in unitree_sdk2_python `example/g1/low_level/g1_low_level_example.py` (the order
-#: of unitree_sdk2's C++ G1 examples too); the names are the G1 URDF/MJCF joint names that ufo's `g1` spec uses.
-G1_29DOF_MOTORS: dict[str, int] = {
-    "left_hip_pitch_joint": 0, "left_hip_roll_joint": 1, "left_hip_yaw_joint": 2, "left_knee_joint": 3,
-    "left_ankle_pitch_joint": 4, "left_ankle_roll_joint": 5,
-    "right_hip_pitch_joint": 6, "right_hip_roll_joint": 7, "right_hip_yaw_joint": 8, "right_knee_joint": 9,
-    "right_ankle_pitch_joint": 10, "right_ankle_roll_joint": 11,
-    "waist_yaw_joint": 12, "waist_roll_joint": 13, "waist_pitch_joint": 14,
-    "left_shoulder_pitch_joint": 15, "left_shoulder_roll_joint": 16, "left_shoulder_yaw_joint": 17,
-    "left_elbow_joint": 18, "left_wrist_roll_joint": 19, "left_wrist_pitch_joint": 20, "left_wrist_yaw_joint": 21,
-    "right_shoulder_pitch_joint": 22, "right_shoulder_roll_joint": 23, "right_shoulder_yaw_joint": 24,
-    "right_elbow_joint": 25, "right_wrist_roll_joint": 26, "right_wrist_pitch_joint": 27,
-    "right_wrist_yaw_joint": 28,
-}
-MOTOR_TABLES: dict[str, dict[str, int]] = {"g1": G1_29DOF_MOTORS}
 COMMAND_HZ = 500.0
+CLOSE_DAMP_S = 0.1
 MODE_PR = 0  # ankles commanded as pitch/roll joints (1 would be the A/B motor pair), the joints policies use
 MOTOR_ON = 1
 
@@ -53,14 +44,16 @@ class UnitreeError(UfoError):
     """The Unitree backend cannot drive the robot as asked (no state from the robot, an unmapped joint)."""
 
 
-def motor_indices(contract: Contract) -> np.ndarray:
-    """The robot's motor index of each contract joint, in the contract's order. Every motor of the table must
-    be driven: a motor nobody commands would be sent mode 0 (off) and hang limp."""
+def motor_indices(contract: Contract, motor_order: tuple[str, ...]) -> np.ndarray:
+    """The robot's motor index of each contract joint, in the contract's order, from the robot spec's
+    `dds_motor_order` (carried by the deploy model bundle). Every motor must be driven: a motor nobody commands
+    would be sent mode 0 (off) and hang limp."""
     name = contract.robot.name
-    table = MOTOR_TABLES.get(name)
-    if table is None:
-        raise ContractError(f"robot '{name}' has no Unitree motor table; the unitree backend drives "
-                            f"{sorted(MOTOR_TABLES)} (add the robot's table to ufo_core.deploy.unitree.MOTOR_TABLES)")
+    if not motor_order:
+        raise ContractError(f"robot '{name}' has no low-level motor order (its robot spec's dds_motor_order is "
+                            "empty), so the unitree backend cannot drive it: add it to the robot plugin's spec and "
+                            "write the deploy model again (`ufo deploy --write-model`)")
+    table = {joint: i for i, joint in enumerate(motor_order)}
     joints = list(contract.robot.joint_names)
     unknown = [j for j in joints if j not in table]
     if unknown:
@@ -83,6 +76,7 @@ class UnitreeSettings:
     state_timeout_s: float = 5.0  # how long to wait for the robot's first LowState
     ramp_s: float = 2.0  # HOLD: time to move the target from the measured pose to the default pose
     command_hz: float = COMMAND_HZ
+    motor_order: tuple[str, ...] = ()  # joint names by motor index: the deploy model's `motor_order`
 
 
 class UnitreeBackend:
@@ -90,9 +84,9 @@ class UnitreeBackend:
 
     def __init__(self, contract: Contract, settings: UnitreeSettings):
         c = contract
-        self.settings, self.motors = settings, motor_indices(c)
+        self.settings, self.motors = settings, motor_indices(c, settings.motor_order)
         self.kp, self.kd = np.asarray(c.robot.kp, dtype=np.float64), np.asarray(c.robot.kd, dtype=np.float64)
-        self.default = np.asarray(c.robot.default_pos, dtype=np.float64)
+        self.default = self.default_pos = np.asarray(c.robot.default_pos, dtype=np.float64)
         # the robot node ticks at the physics rate to poll its command link; the robot's own clock is its own
         self.decimation = round(c.control.physics_hz / c.control.control_hz)
         self.tick_s = 1.0 / c.control.physics_hz
@@ -105,8 +99,14 @@ class UnitreeBackend:
         self._state_time = 0.0
         self.sent = 0
         self.watchdog_damps = 0
-        self._send_times: deque[float] = deque(maxlen=500)
+        self._latched = False  # the writer damped by itself: targets are ignored until `damp`
+        self._send_times: deque[tuple[float, bool]] = deque(maxlen=2 * int(settings.command_hz))  # (time, damping)
         self._error: BaseException | None = None
+        self._msg = LowCmd_(mode_pr=MODE_PR)
+        self._driven = [self._msg.motor_cmd[i] for i in self.motors.tolist()]
+        for cmd, kd in zip(self._driven, self.kd.tolist(), strict=True):
+            cmd.mode, cmd.kd = MOTOR_ON, kd
+        self._kp_list, self._zero_kp = self.kp.tolist(), [0.0] * len(self.motors)
         self._dp = participant(settings.domain_id, settings.interface)
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
@@ -147,8 +147,18 @@ class UnitreeBackend:
                 "root_quat": np.array(imu.quaternion, dtype=np.float64),
                 "base_ang_vel": np.array(imu.gyroscope, dtype=np.float64), "root_pos": np.zeros(3)}
 
+    def state_age_s(self) -> float:
+        with self._lock:
+            return time.monotonic() - self._state_time
+
+    def self_damped(self) -> bool:
+        with self._lock:
+            return self._latched
+
     def command(self, targets: np.ndarray) -> None:
         with self._lock:
+            if self._latched:
+                return
             self._target = np.array(targets, dtype=np.float64)
             self._kind = "run"
             self._last_command = time.monotonic()
@@ -156,6 +166,7 @@ class UnitreeBackend:
     def damp(self) -> None:
         with self._lock:
             self._kind = "damp"
+            self._latched = False
 
     def advance(self) -> None:
         """One tick of the robot node: the robot runs on its own clock, so only check that the writer runs."""
@@ -166,19 +177,26 @@ class UnitreeBackend:
         raise ValueError("a real robot cannot be pushed by a message (push it by hand, in the harness)")
 
     def status(self) -> dict[str, Any]:
+        now = time.monotonic()
         with self._lock:
-            gaps = np.diff(np.asarray(self._send_times))
-            state_age = time.monotonic() - self._state_time
+            window = [(t, d) for t, d in self._send_times if now - t <= 1.0]
+            state_age = now - self._state_time
             machine = self._state.mode_machine if self._state is not None else None
-            return {"lowcmd_hz": 1.0 / float(np.median(gaps)) if gaps.size else 0.0, "lowcmd_sent": self.sent,
-                    "mode_machine": machine, "lowstate_age_ms": 1000.0 * state_age, "writer": self._kind,
-                    "writer_damps": self.watchdog_damps}
+            kind, sent, damps = self._kind, self.sent, self.watchdog_damps
+        times = np.asarray([t for t, _ in window] + [now])
+        gaps = 1000.0 * np.diff(times) if len(window) else np.array([1000.0])
+        return {"lowcmd_hz": float(len(window)), "lowcmd_gap_ms": {"p99": float(np.percentile(gaps, 99)),
+                                                                   "max": float(gaps.max())},
+                "lowcmd_damping": sum(d for _, d in window) / len(window) if window else 0.0, "lowcmd_sent": sent,
+                "mode_machine": machine, "lowstate_age_ms": 1000.0 * state_age, "writer": kind,
+                "writer_damps": damps}
 
     def close(self) -> None:
-        """Damp, let a few damping commands go out (the robot keeps the last one it got), then stop."""
+        """Damp, let damping commands go out for `CLOSE_DAMP_S` (the robot keeps the last one it got, and
+        DDS delivers asynchronously: a writer deleted at once may take its last samples with it), then stop."""
         if self._thread.is_alive() and self._state is not None:
             self.damp()
-            time.sleep(5.0 / self.settings.command_hz)
+            time.sleep(CLOSE_DAMP_S)
         self._stop.set()
         self._thread.join(1.0)
         close(self._reader, self._writer, self._state_topic, self._cmd_topic, self._dp)
@@ -201,7 +219,7 @@ class UnitreeBackend:
                     self._writer.write(msg)
                     with self._lock:
                         self.sent += 1
-                        self._send_times.append(time.monotonic())
+                        self._send_times.append((time.monotonic(), self._kind == "damp"))
         except BaseException as exc:  # reported by advance(), which ends the robot node
             self._error = exc
 
@@ -223,9 +241,10 @@ class UnitreeBackend:
             silent = now - self._state_time > self.settings.timeout_s
             if self._kind == "run" and (now - self._last_command > self.settings.timeout_s or silent):
                 self._kind = "damp"
+                self._latched = True
                 self.watchdog_damps += 1
             kind, target = self._kind, self._target
-        kp = self.kp
+        kp = self._kp_list
         if kind == "hold":
             if self._hold is None:
                 self._hold = (now, np.array([measured[i].q for i in self.motors]))
@@ -233,9 +252,11 @@ class UnitreeBackend:
             ratio = min(1.0, (now - start) / self.settings.ramp_s) if self.settings.ramp_s > 0 else 1.0
             target = origin + ratio * (self.default - origin)
         elif kind == "damp":
-            kp = np.zeros_like(self.kp)
-        motor_cmd = [MotorCmd_() for _ in range(NUM_MOTORS)]
+            kp = self._zero_kp
+        # one message, made once and refilled each tick: the loop allocates no message objects
+        msg = self._msg
+        msg.mode_machine = machine
         q = target.tolist() if kind != "damp" else [measured[i].q for i in self.motors]
-        for i, qi, kpi, kdi in zip(self.motors.tolist(), q, kp.tolist(), self.kd.tolist(), strict=True):
-            motor_cmd[i] = MotorCmd_(mode=MOTOR_ON, q=qi, dq=0.0, tau=0.0, kp=kpi, kd=kdi)
-        return signed(LowCmd_(mode_pr=MODE_PR, mode_machine=machine, motor_cmd=motor_cmd))
+        for cmd, qi, kpi in zip(self._driven, q, kp, strict=True):
+            cmd.q, cmd.kp = qi, kpi
+        return signed(msg)
