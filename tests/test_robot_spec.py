@@ -51,7 +51,7 @@ def test_model_validation_names_the_field(spec, field, words):
      "joints.0", "below upper"),
     ({"joint_aliases": {"knee": "no_such_joint"}}, None, "not one of the joints"),
     ({"name": "G1 Robot"}, "name", "pattern"),
-    ({"unknown_key": 1}, "unknown_key", "Extra inputs"),
+    ({"unknown_key": 1}, "unknown_key", "unknown key"),
     ({"standing_height": "tall"}, "standing_height", "number"),
 ])
 def test_data_validation_names_the_field(change, field, words):
