@@ -84,12 +84,16 @@ def main() -> None:
     result = {"what": f"{args.algo} {args.preset}, {args.num_envs} worlds, mode {args.mode}",
               "device": torch.cuda.get_device_name(), "torch": torch.__version__, "simulator": simulator_line(),
               "overrides": args.sets, "matmul_peak_tflops": matmul_peak()}
-    result["graph"] = graph_kernels(trainer.agent, trainer.replay, args.updates)
-    result["phases"], result["gemms"] = phases(trainer.agent, trainer.replay)
-    result["dense_layers"] = dense_layer_gemms(trainer.agent, trainer.replay)
-    result["host"] = host_split(trainer)
-    args.out.write_text(json.dumps(result, indent=2))
-    args.out.with_suffix(".md").write_text(markdown(result))
+    stages = (("graph", lambda: graph_kernels(trainer.agent, trainer.replay, args.updates)),
+              ("phases", lambda: phases(trainer.agent, trainer.replay)),
+              ("dense_layers", lambda: dense_layer_gemms(trainer.agent, trainer.replay)),
+              ("host", lambda: host_split(trainer)))
+    for name, stage in stages:  # written after each stage: a call cut short still brings back what it measured
+        result[name] = stage()
+        if name == "phases":
+            result["phases"], result["gemms"] = result["phases"]
+        args.out.write_text(json.dumps(result, indent=2))
+        args.out.with_suffix(".md").write_text(markdown(result))
     print(markdown(result), flush=True)
 
 
@@ -293,10 +297,12 @@ def host_split(trainer, iterations: int = 3) -> dict:
 
 
 def markdown(r: dict) -> str:
+    head = [f"# Learner profile: {r['what']}", "",
+            f"{r['device']}, torch {r['torch']}, {r['simulator']}; matmul peak {r['matmul_peak_tflops']} TFLOP/s.", ""]
+    if "host" not in r:
+        return "\n".join([*head, "(incomplete: the stages measured so far are in the JSON)"]) + "\n"
     g, ph, host = r["graph"], r["phases"], r["host"]
-    lines = [f"# Learner profile: {r['what']}", "",
-             f"{r['device']}, torch {r['torch']}, {r['simulator']}; matmul peak {r['matmul_peak_tflops']} TFLOP/s.",
-             "", f"## 1. Kernels of one recorded update ({g['updates']} replays profiled)", "",
+    lines = [*head, f"## 1. Kernels of one recorded update ({g['updates']} replays profiled)", "",
              f"Kernel time {g['kernel_us_per_update'] / 1e3:.2f} ms per update against "
              f"{g['event_us_per_update'] / 1e3:.2f} ms by CUDA events; "
              f"{g['kernels_per_update']:.0f} kernels per update.",
