@@ -123,9 +123,7 @@ class HumanoidEnv:
     # ------------------------------------------------------------------ API
     @property
     def observation_dims(self) -> dict[str, int]:
-        n, h = self.spec.num_joints, self.cfg.history_length
-        return {"state": 2 * n + 6, "last_action": n, "history_actor": h * (3 * n + 6),
-                "privileged_state": ob.privileged_dim(len(self.robot.body_names))}
+        return ob.observation_dims(self.spec.num_joints, self.cfg.history_length, len(self.robot.body_names))
 
     @property
     def aux_names(self) -> tuple[str, ...]:

@@ -65,6 +65,14 @@ def privileged_dim(num_bodies: int) -> int:
     return 1 + 3 * (num_bodies - 1) + 12 * num_bodies
 
 
+def observation_dims(num_joints: int, history_length: int, num_bodies: int) -> dict[str, int]:
+    """The width of each observation key (module docstring), from the robot's sizes alone: what an agent's
+    networks are built for, known without building the environment (`ufo export`)."""
+    n = num_joints
+    return {"state": 2 * n + 6, "last_action": n, "history_actor": history_length * (3 * n + 6),
+            "privileged_state": privileged_dim(num_bodies)}
+
+
 def extend_bodies(body_pos: torch.Tensor, body_quat: torch.Tensor, body_lin_vel: torch.Tensor,
                   body_ang_vel: torch.Tensor, parents: torch.Tensor, offsets: torch.Tensor):
     """Append extended bodies (a parent plus a fixed offset in its frame) as rigidly attached points:

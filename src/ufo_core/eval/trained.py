@@ -3,10 +3,13 @@ environment of its robot (the checkpoint's weights, or a fresh initialisation as
 
 Opening a run reads its config and compiles its robot; the motion library is built only when a caller asks for
 motions (`library`), since for a run on the embedded default that means solving its motions by inverse
-kinematics: `ufo export` needs the agent and the observation layout only (`layout_env`)."""
+kinematics: `ufo export` needs the agent and the observation layout only (`layout_env`, no simulation model
+built). An agent with the checkpoint's weights is built without initialising the weights the load overwrites
+(`ufo_core.nn.skip_init`)."""
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -18,7 +21,9 @@ from ufo_core.compose import load_motions, load_robot, resolve_device
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.errors import UfoError
 from ufo_core.eval.episodes import eval_env_config
+from ufo_core.export.layout import EnvLayout
 from ufo_core.motion.library import LibraryClip, MotionLibrary, import_file
+from ufo_core.nn import skip_init
 from ufo_core.protocols import Agent, AgentContext, ExpertWindows
 from ufo_core.registry import get_registry
 from ufo_core.robot.model import RobotModel
@@ -104,23 +109,25 @@ class TrainedRun:
                               seed=self.cfg.train.seed, domain_rand=domain_rand, noise=noise)
         return HumanoidEnv(self.robot, cfg, self.library, clips=clips)
 
-    def layout_env(self) -> HumanoidEnv:
-        """A one-world CPU environment of the run's robot and settings without motions: what export needs (the
-        observation layout, the robot, the control and physics rates) and no motion library."""
+    def layout_env(self) -> EnvLayout:
+        """The run's robot and settings for one CPU world without motions, as a layout: what export needs (the
+        observation layout, the robot, the control and physics rates), with no motion library and no
+        simulation model (whose collider fit alone costs seconds)."""
         cfg = eval_env_config(self.cfg.env, num_worlds=1, episode_steps=1, backend="mujoco",
                               seed=self.cfg.train.seed, domain_rand=False, noise=False)
-        return HumanoidEnv(self.robot, cfg)
+        return EnvLayout(self.robot, cfg)
 
-    def agent(self, agent_cls: type[Agent], env: HumanoidEnv, *, trained: bool = True) -> Agent:
+    def agent(self, agent_cls: type[Agent], env: HumanoidEnv | EnvLayout, *, trained: bool = True) -> Agent:
         """The run's agent on `env` with the checkpoint's weights, or (trained=False) freshly initialised with
         the run's seed: the untrained baseline. On an environment without motions (`layout_env`) the agent has
-        no expert windows to draw."""
+        no expert windows to draw. The trained agent's networks are built without an initialisation
+        (`skip_init`): the checkpoint overwrites every weight, and a missing one fails the load."""
         expert: ExpertWindows = (NoExpertWindows() if env.motions is None else
                                  ExpertMotions(env, seed=self.cfg.train.seed + 1, device=self.device))
         ctx = AgentContext(obs_dims=env.observation_dims, action_dim=env.spec.num_joints,
                            aux_names=tuple(env.aux_names), device=self.device, seed=self.cfg.train.seed,
                            expert=expert)
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=[]), skip_init() if trained else nullcontext():
             torch.manual_seed(self.cfg.train.seed)  # as the trainer does: the untrained agent is the run's start
             agent = agent_cls(agent_cls.Config.from_data(self.cfg.agent, source="agent"), ctx)
         if trained:

@@ -1,14 +1,51 @@
 """The observation layout of the environment in the deploy contract's terms (`ufo_core.env.observations`
-computes these observations; this says, for a runtime, which term sits where and how it is scaled)."""
+computes these observations; this says, for a runtime, which term sits where and how it is scaled), and
+`EnvLayout`, an environment's shape without the environment."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from ufo_core.deploy.contract import ObservationKey, Observations, Segment
 from ufo_core.env import observations as ob
+from ufo_core.env.aux_terms import AUX_NAMES
+from ufo_core.env.config import EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
+from ufo_core.robot.model import RobotModel
+from ufo_core.robot.spec import RobotSpec
 
 
-def observation_layout(env: HumanoidEnv) -> Observations:
+@dataclass(frozen=True)
+class EnvLayout:
+    """What an agent's networks and their export read of a `HumanoidEnv` (the robot, the settings, the
+    observation and auxiliary widths), without one: building the environment fits the training colliders and
+    compiles its simulation model, seconds that `ufo export` would spend on a simulation it never steps. It
+    has no motions, so an agent built on it has no expert windows."""
+
+    robot: RobotModel  # the robot as compiled from its MJCF: the same bodies as the training model's
+    cfg: EnvConfig
+
+    @property
+    def motions(self) -> None:
+        """`HumanoidEnv.motions`: none here."""
+        return None
+
+    @property
+    def spec(self) -> RobotSpec:
+        return self.robot.spec
+
+    @property
+    def observation_dims(self) -> dict[str, int]:
+        """`HumanoidEnv.observation_dims` of this robot and these settings."""
+        return ob.observation_dims(self.spec.num_joints, self.cfg.history_length, len(self.robot.body_names))
+
+    @property
+    def aux_names(self) -> tuple[str, ...]:
+        """`HumanoidEnv.aux_names`."""
+        return AUX_NAMES
+
+
+def observation_layout(env: HumanoidEnv | EnvLayout) -> Observations:
     """Every observation key of `env` as segments of terms. Checked against the environment's own widths, so
     an observation change that this table does not follow fails the export instead of shipping a wrong
     contract."""

@@ -35,7 +35,7 @@ from ufo_core.deploy.contract import (
 from ufo_core.deploy.onnx_policy import Export, load_export
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.errors import UfoError
-from ufo_core.export.layout import observation_layout
+from ufo_core.export.layout import EnvLayout, observation_layout
 from ufo_core.export.modules import ExportModule, InputNormalizer
 from ufo_core.formats import FORMAT_VERSIONS
 from ufo_core.protocols import Agent
@@ -50,8 +50,10 @@ class ExportError(UfoError):
     """An agent or run that cannot be exported, or an export that does not reproduce its agent."""
 
 
-def export_agent(agent: Agent, env: HumanoidEnv, out: Path, *, source: Source, opset: int = OPSET) -> Contract:
-    """Write `agent`'s networks, acting in `env`, into the folder `out`, verify them, and return the contract."""
+def export_agent(agent: Agent, env: HumanoidEnv | EnvLayout, out: Path, *, source: Source,
+                 opset: int = OPSET) -> Contract:
+    """Write `agent`'s networks, acting in `env` (an environment or just its layout), into the folder `out`,
+    verify them, and return the contract."""
     modules = _modules(agent)
     policy, encoder = modules["policy"], modules.get("encoder")
     robot, action = describe_robot(env.spec)

@@ -33,6 +33,7 @@ from ufo_core.nn.layers import (
     project_z,
     residual_embedding,
     sample_action,
+    skip_init,
     soft_update,
 )
 from ufo_core.nn.normalizers import ObsNormalizer, RewardScaler
@@ -76,6 +77,7 @@ __all__ = [
     "project_z",
     "residual_embedding",
     "sample_action",
+    "skip_init",
     "small_networks",
     "soft_update",
     "weighted_aux_reward",

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ufo_core.nn.layers import init_weights
+from ufo_core.nn.layers import initialise
 from ufo_core.nn.precision import MixedPrecisionNetwork, widen
 
 
@@ -28,7 +28,7 @@ class Discriminator(MixedPrecisionNetwork):
             layers += [nn.Linear(hidden, hidden), nn.ReLU()]
         layers.append(nn.Linear(hidden, 1))
         self.net = nn.Sequential(*layers)
-        self.apply(init_weights)
+        initialise(self)
 
     def compute(self, obs: Tensor, z: Tensor) -> Tensor:
         *hidden, head = self.net

@@ -8,6 +8,8 @@ of an ensemble for pessimistic value estimates).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import torch
 import torch.nn.functional as F
@@ -15,6 +17,28 @@ from torch import Tensor, nn
 from torch.profiler import record_function
 
 from ufo_core.nn.precision import MixedPrecisionNetwork, widen
+
+_skip_init = False
+
+
+@contextmanager
+def skip_init() -> Iterator[None]:
+    """Build this package's networks without their initial weights (parameters keep `torch.empty`'s memory,
+    no random numbers drawn), for networks a checkpoint then overwrites whole (`ufo export`, `ufo eval`): the
+    orthogonal init's QR of every layer costs seconds on a CPU, all of it thrown away by the load. Only
+    construction is affected; training always builds outside it, so its init draws stay the same."""
+    global _skip_init
+    before, _skip_init = _skip_init, True
+    try:
+        yield
+    finally:
+        _skip_init = before
+
+
+def initialise(module: nn.Module) -> None:
+    """`init_weights` over `module` at construction, unless inside `skip_init`."""
+    if not _skip_init:
+        module.apply(init_weights)
 
 
 @torch.no_grad()
@@ -41,7 +65,8 @@ class DenseParallel(nn.Module):
         self.n, self.in_dim, self.out_dim = n, in_dim, out_dim
         self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim))
         self.bias = nn.Parameter(torch.empty(n, 1, out_dim))
-        self.reset_parameters()
+        if not _skip_init:
+            self.reset_parameters()
 
     def reset_parameters(self) -> None:
         """Orthogonal with gain sqrt(2) (suits the ReLU-like Mish that follows) for an ensemble, gain 1 for a
@@ -255,7 +280,7 @@ class LatentEncoder(MixedPrecisionNetwork):
         layers.append(nn.Linear(hidden, z_dim))
         self.net = nn.Sequential(*layers)
         self.norm = norm
-        self.apply(init_weights)
+        initialise(self)
 
     def compute(self, x: Tensor) -> Tensor:
         *hidden, head = self.net
