@@ -147,6 +147,9 @@ class AgentContext:
     compute_dtype: torch.dtype | None = None
     #: compile the networks for the learn step (`ufo_core.nn.precision.compile_networks`); may be ignored
     compile: bool = False
+    #: False for an agent that will never `update` (rebuilt from a checkpoint to act, be evaluated or exported):
+    #: it may then skip its learning state (optimizers), and `load_state_dict` that part; may be ignored
+    learns: bool = True
 
 
 @runtime_checkable

@@ -62,10 +62,13 @@ class LatentActorCritic:
                                       expert_fraction=cfg.rollout_expert_fraction, device=self.device)
 
     def _init_learning(self, groups: ParamGroups) -> None:
-        """Optimizers for `groups` (name → (parameters, learning rate)) plus the aux critic's, once `nets` exists."""
+        """Optimizers for `groups` (name → (parameters, learning rate)) plus the aux critic's, once `nets` exists;
+        none for an agent that does not learn (`ctx.learns` false: rebuilt to act or be exported), to which they
+        would only add set-up time (PyTorch's first optimizer imports its compiler stack: seconds)."""
         if self.aux:
             groups = groups | {"aux_critic": (self.nets.aux_critic.online.parameters(), self.cfg.lr_aux_critic)}
-        self.optimizers = Optimizers(groups, clip_grad_norm=self.cfg.clip_grad_norm)
+        self.optimizers: Optimizers | None = (Optimizers(groups, clip_grad_norm=self.cfg.clip_grad_norm)
+                                              if self.ctx.learns else None)
         self.obs_keys = sorted(self.nets.normalizer.norms.keys())
         set_compute_dtype(self.nets, self.ctx.compute_dtype)
         if self.ctx.compile:
@@ -76,6 +79,7 @@ class LatentActorCritic:
 
     # ------------------------------------------------------------------ learning
     def update(self, replay: Replay) -> dict[str, Tensor]:
+        self._learning_state()
         inputs, key = self._draw(replay)
         metrics = self._learner(inputs, key)
         if self._fresh_latents is not None:
@@ -208,15 +212,24 @@ class LatentActorCritic:
         raise NotImplementedError
 
     # ------------------------------------------------------------------ checkpoints
+    def _learning_state(self) -> Optimizers:
+        """The optimizers; an agent built not to learn has none, and `update` or `state_dict` on it is an error
+        (a checkpoint without them could not be resumed)."""
+        if self.optimizers is None:
+            raise RuntimeError(f"this {self.name} agent was built not to learn (AgentContext.learns=False): it "
+                               "has no optimizers to step or save; build it with learns=True to train")
+        return self.optimizers
+
     def state_dict(self) -> dict[str, Any]:
-        return {"nets": self.nets.state_dict(), "optimizers": self.optimizers.state_dict(),
+        return {"nets": self.nets.state_dict(), "optimizers": self._learning_state().state_dict(),
                 "generator": self.generator.get_state(), "z_buffer": self.z_buffer.state_dict(),
                 "rollout": self.rollout.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._learner.reset()
         self.nets.load_state_dict(state["nets"])
-        self.optimizers.load_state_dict(state["optimizers"])
+        if self.optimizers is not None:
+            self.optimizers.load_state_dict(state["optimizers"])
         self.generator.set_state(state["generator"].cpu())
         self.z_buffer.load_state_dict(state["z_buffer"])
         self.rollout.load_state_dict(state["rollout"])

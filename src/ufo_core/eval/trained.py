@@ -120,13 +120,14 @@ class TrainedRun:
     def agent(self, agent_cls: type[Agent], env: HumanoidEnv | EnvLayout, *, trained: bool = True) -> Agent:
         """The run's agent on `env` with the checkpoint's weights, or (trained=False) freshly initialised with
         the run's seed: the untrained baseline. On an environment without motions (`layout_env`) the agent has
-        no expert windows to draw. The trained agent's networks are built without an initialisation
-        (`skip_init`): the checkpoint overwrites every weight, and a missing one fails the load."""
+        no expert windows to draw. It is built to act, never to learn (no optimizers: `AgentContext.learns`),
+        and the trained agent's networks without an initialisation (`skip_init`): the checkpoint overwrites
+        every weight, and a missing one fails the load."""
         expert: ExpertWindows = (NoExpertWindows() if env.motions is None else
                                  ExpertMotions(env, seed=self.cfg.train.seed + 1, device=self.device))
         ctx = AgentContext(obs_dims=env.observation_dims, action_dim=env.spec.num_joints,
                            aux_names=tuple(env.aux_names), device=self.device, seed=self.cfg.train.seed,
-                           expert=expert)
+                           expert=expert, learns=False)
         with torch.random.fork_rng(devices=[]), skip_init() if trained else nullcontext():
             torch.manual_seed(self.cfg.train.seed)  # as the trainer does: the untrained agent is the run's start
             agent = agent_cls(agent_cls.Config.from_data(self.cfg.agent, source="agent"), ctx)
