@@ -33,19 +33,23 @@ from ufo_core.deploy.onnx_policy import load_export
 from ufo_core.deploy.prepare import write_deploy_model
 from ufo_core.deploy.robot_model import BUNDLE_KEYS, DeployModel
 from ufo_core.deploy.sim_robot import SimRobot
+from ufo_core.env import humanoid
 from ufo_core.env.config import EnvConfig
 from ufo_core.errors import UnsupportedTaskError
-from ufo_core.eval.trained import TrainedRun
+from ufo_core.eval.trained import NoExpertWindows, TrainedRun
+from ufo_core.export.layout import observation_layout
 from ufo_core.export.run import export_run
 from ufo_core.export.writer import ExportError, export_agent, random_inputs
 from ufo_core.formats import FORMAT_VERSIONS
-from ufo_core.nn import project_z
+from ufo_core.nn import layers, project_z
 from ufo_core.nn.precision import MixedPrecisionNetwork, set_compute_dtype
+from ufo_core.protocols import Agent, AgentContext
 from ufo_core.registry import get_registry
 from ufo_core.robot import simplify
 from ufo_core.robot.model import RobotModel
 from ufo_core.sim.model_builder import build_sim_model
 from ufo_core.train import trainer as trainer_module
+from ufo_core.train.checkpoint import load_part
 from ufo_core.train.config import resolve_run_config
 from ufo_core.train.trainer import Trainer
 
@@ -358,6 +362,60 @@ def test_an_agent_without_export_is_refused(fb, tmp_path):
     with pytest.raises(ExportError, match="the 'dummy' agent does not support export: it acts without a network"):
         export_agent(SimpleNamespace(name="dummy", export_modules=refuse), fb.env, tmp_path, source=fb.contract.source)
     assert not any(tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------------------------------------- what export builds
+
+
+def learning_agent(exported) -> Agent:
+    """The run's agent built the way training builds it (initialised, with optimizers), without motions."""
+    agent_cls = get_registry().agent(exported.algo)
+    env = exported.env
+    ctx = AgentContext(obs_dims=env.observation_dims, action_dim=env.spec.num_joints, aux_names=tuple(env.aux_names),
+                       device=torch.device("cpu"), seed=0, expert=NoExpertWindows())
+    return agent_cls(agent_cls.Config.from_data(exported.trained.cfg.agent, source="agent"), ctx)
+
+
+def test_export_builds_no_initial_weights_optimizers_or_simulation(fb, tmp_path, monkeypatch):
+    """Export rebuilds the agent only to load the checkpoint into it: with every weight initialiser, optimizer
+    set-up, collider fit and simulation-model build made to fail, it writes the same contract, and the same
+    weights as an agent built the way training builds one (initialised, with optimizers) and then loaded; the
+    layout it reads the observations from is the real environment's."""
+    trained = TrainedRun.open(fb.run, device="cpu")
+    reference = learning_agent(fb)
+    reference.load_state_dict(load_part(trained.checkpoint, "agent", "cpu"))
+
+    def refuse(what: str):
+        return lambda *args, **kwargs: pytest.fail(f"export ran {what}")
+
+    monkeypatch.setattr(layers, "_orthogonal_", refuse("the orthogonal weight init"))
+    monkeypatch.setattr(layers, "init_weights", refuse("init_weights"))
+    monkeypatch.setattr(layers.DenseParallel, "reset_parameters", refuse("DenseParallel.reset_parameters"))
+    monkeypatch.setattr(torch.optim.Optimizer, "__init__", refuse("an optimizer's set-up"))
+    monkeypatch.setattr(simplify, "simplify_collisions", refuse("the collider fit"))
+    monkeypatch.setattr(humanoid, "build_sim_model", refuse("a simulation model build"))
+    folder, contract = export_run(fb.run, out=tmp_path / "export")
+    assert contract == fb.contract
+    with safe_open(str(folder / "weights.safetensors"), "pt") as f:
+        weights = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open is not a mapping)
+    expected = {f"{role}.{name}": value for role, module in reference.export_modules().items()
+                for name, value in module.state_dict().items()}
+    assert weights.keys() == expected.keys() and all(torch.equal(weights[k], expected[k]) for k in expected)
+
+    layout = trained.layout_env()
+    assert (layout.observation_dims, layout.aux_names) == (fb.env.observation_dims, fb.env.aux_names)
+    assert observation_layout(layout) == observation_layout(fb.env)
+
+
+def test_an_agent_rebuilt_for_export_cannot_learn_or_resume(fb):
+    """The rebuilt agent has no optimizers: `update` says so, and its state, which lacks them, is refused by an
+    agent that learns, instead of resuming with fresh optimizers."""
+    with pytest.raises(RuntimeError, match=r"this fb agent was built not to learn \(AgentContext.learns=False\)"):
+        fb.agent.update(None)
+    state = fb.agent.state_dict()
+    assert "optimizers" not in state and "nets" in state
+    with pytest.raises(ValueError, match=r"this fb state has no optimizers .* cannot resume training"):
+        learning_agent(fb).load_state_dict(state)
 
 
 # ---------------------------------------------------------------------------------------------- collider style

@@ -222,7 +222,8 @@ class Agent(Protocol):
 
     def state_dict(self) -> dict[str, Any]:
         """Everything a resumed run needs (networks, optimizers, random streams, latent state): nested
-        dicts/lists of tensors, arrays, numbers, strings and None (`ufo_core.train.state_io`)."""
+        dicts/lists of tensors, arrays, numbers, strings and None (`ufo_core.train.state_io`). An agent built
+        with `AgentContext.learns` false may leave out what only learning needs."""
         ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

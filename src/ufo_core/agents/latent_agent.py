@@ -213,19 +213,24 @@ class LatentActorCritic:
 
     # ------------------------------------------------------------------ checkpoints
     def _learning_state(self) -> Optimizers:
-        """The optimizers; an agent built not to learn has none, and `update` or `state_dict` on it is an error
-        (a checkpoint without them could not be resumed)."""
+        """The optimizers, which an agent built not to learn lacks: `update` on one is an error."""
         if self.optimizers is None:
             raise RuntimeError(f"this {self.name} agent was built not to learn (AgentContext.learns=False): it "
-                               "has no optimizers to step or save; build it with learns=True to train")
+                               "has no optimizers to step; build it with learns=True to train")
         return self.optimizers
 
     def state_dict(self) -> dict[str, Any]:
-        return {"nets": self.nets.state_dict(), "optimizers": self._learning_state().state_dict(),
-                "generator": self.generator.get_state(), "z_buffer": self.z_buffer.state_dict(),
-                "rollout": self.rollout.state_dict()}
+        """Everything a resume needs; an agent built not to learn has no optimizers to include, so its state
+        cannot resume training (`load_state_dict` of a learning agent refuses it)."""
+        learning = {} if self.optimizers is None else {"optimizers": self.optimizers.state_dict()}
+        return {"nets": self.nets.state_dict(), **learning, "generator": self.generator.get_state(),
+                "z_buffer": self.z_buffer.state_dict(), "rollout": self.rollout.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore `state_dict()`; an agent built not to learn skips the optimizers'."""
+        if self.optimizers is not None and "optimizers" not in state:
+            raise ValueError(f"this {self.name} state has no optimizers (it was saved by an agent built not to "
+                             "learn), so it cannot resume training: resume from a checkpoint of the run")
         self._learner.reset()
         self.nets.load_state_dict(state["nets"])
         if self.optimizers is not None:
