@@ -147,6 +147,9 @@ class AgentContext:
     compute_dtype: torch.dtype | None = None
     #: compile the networks for the learn step (`ufo_core.nn.precision.compile_networks`); may be ignored
     compile: bool = False
+    #: False for an agent that will never `update` (rebuilt from a checkpoint to act, be evaluated or exported):
+    #: it may then skip its learning state (optimizers), and `load_state_dict` that part; may be ignored
+    learns: bool = True
 
 
 @runtime_checkable
@@ -219,7 +222,8 @@ class Agent(Protocol):
 
     def state_dict(self) -> dict[str, Any]:
         """Everything a resumed run needs (networks, optimizers, random streams, latent state): nested
-        dicts/lists of tensors, arrays, numbers, strings and None (`ufo_core.train.state_io`)."""
+        dicts/lists of tensors, arrays, numbers, strings and None (`ufo_core.train.state_io`). An agent built
+        with `AgentContext.learns` false may leave out what only learning needs."""
         ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
