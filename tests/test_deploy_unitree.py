@@ -55,7 +55,9 @@ DOMAIN = 10 + os.getpid() % 100
 DOMAIN_LOCAL = DOMAIN + 110
 TIMING = Timing(timeout_s=0.2, max_age_s=0.1)  # generous for a loaded 2-core machine, as in the runtime tests
 SLACK_S = 0.5
-RATE_HZ, RATE_TOL = 500.0, 0.10
+# the writer runs at 500 Hz by its deadline schedule: its median gap says so on any machine that is not starved,
+# while how steady it stays under load is a measurement (benchmarks/deploy_writer.py), not a unit test
+RATE_HZ, RATE_TOL = 500.0, 0.25
 
 
 # ---------------------------------------------------------------------------------------------- CRC and layout

@@ -60,7 +60,7 @@ def test_run_folder_finite_falling_loss_and_exact_resume_after_a_crash(tmp_path:
     assert latest.name == "step_000000003072"
     assert {p.name for p in latest.iterdir()} == {"agent.json", "agent.safetensors", "trainer.json",
                                                   "trainer.safetensors", "replay.json", "replay.safetensors",
-                                                  "config.yaml"}
+                                                  "config.yaml", "checkpoint.json"}
     assert len(list((tmp_path / "straight" / "checkpoints").glob("step_*"))) == cfg.train.keep_checkpoints
 
     crashed_dir = tmp_path / "crashed"

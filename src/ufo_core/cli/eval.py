@@ -20,15 +20,13 @@ SUITE_HELP = "tracking | goal | reward | all (reward needs an agent with reward 
 def _evaluator(run: Path, data: Path | None, settings, *, motion: Path | None = None, fps: float | None = None):
     """The opened run and its Evaluator; `motion`: evaluate on that one file (at `fps` when the file does not
     say) instead of the run's clips."""
-    from dataclasses import replace
-
     from ufo_core.eval.suites import Evaluator
     from ufo_core.eval.trained import TrainedRun
     from ufo_core.registry import get_registry
 
     trained = TrainedRun.open(run, data=str(data) if data else None)
     if motion is not None:
-        trained = replace(trained, library=trained.motion_file_library(motion, fps=fps))
+        trained.library = trained.motion_file_library(motion, fps=fps)  # in place of the lazily loaded one
     return trained, Evaluator(trained, get_registry().agent(trained.cfg.algo), settings)
 
 
