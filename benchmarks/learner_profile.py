@@ -77,9 +77,7 @@ def main() -> None:
     trainer = build(args, args.mode, run_dir=args.run_dir)
     fill_seed_phase(trainer)
     for _ in range(2):  # warm-up and capture, as in the throughput benchmark
-        before = trainer.progress.env_steps
-        trainer._collect()
-        trainer._update(before, trainer.progress.env_steps)
+        trainer.iterate()
     torch.cuda.synchronize()
     result = {"what": f"{args.algo} {args.preset}, {args.num_envs} worlds, mode {args.mode}",
               "device": torch.cuda.get_device_name(), "torch": torch.__version__, "simulator": simulator_line(),
@@ -266,13 +264,14 @@ def _time_us(fn, reps: int = 20) -> float:
 
 def host_split(trainer, iterations: int = 3) -> dict:
     """Wall time of trainer iterations split into collection, the updates' draws and launches (host), and the
-    wait for the GPU after the last launch; each part after a synchronisation, so they add up."""
+    wait for the GPU after the last launch; each part after a synchronisation, so they add up. Then the
+    trainer's own iteration (`Trainer.iterate`), which overlaps collection with the updates when configured."""
     agent, sums = trainer.agent, defaultdict(float)
     updates = 0
     for _ in range(iterations):
         torch.cuda.synchronize()
         t0 = time.perf_counter()
-        trainer._collect()
+        trainer._collect(trainer._act())
         torch.cuda.synchronize()
         t1 = time.perf_counter()
         sums["collect_ms"] += 1e3 * (t1 - t0)
@@ -291,6 +290,12 @@ def host_split(trainer, iterations: int = 3) -> dict:
         torch.cuda.synchronize()
         sums["gpu_wait_ms"] += 1e3 * (time.perf_counter() - c)
         sums["iteration_ms"] += 1e3 * (time.perf_counter() - t0)
+    torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(iterations):  # the trainer's own iteration (overlapped collection if configured)
+        trainer.iterate()
+    torch.cuda.synchronize()
+    sums["trainer_iteration_ms"] = 1e3 * (time.perf_counter() - t0)
     per_iteration = {k: round(v / iterations, 2) for k, v in sums.items()}
     return per_iteration | {"updates_per_iteration": updates // iterations,
                             "ms_per_update": round(sums["iteration_ms"] / updates, 2)}

@@ -157,7 +157,7 @@ def fill_seed_phase(trainer: Trainer) -> None:
     φ-only pretraining is skipped: the benchmark measures the RL update, the loop's steady state."""
     trainer.obs = {k: v.to(trainer.device) for k, v in trainer.env.reset().items()}
     while len(trainer.replay) < max(trainer.cfg.train.seed_steps, 4 * trainer.env.num_envs):
-        trainer._collect()
+        trainer._collect(trainer._act())
     _force_rl(trainer.agent)
 
 
@@ -193,20 +193,15 @@ def measure(trainer: Trainer, seconds: float) -> dict:
     after the seed phase and two warm-up iterations (which record the CUDA graphs)."""
     fill_seed_phase(trainer)
 
-    def iterate() -> None:
-        before = trainer.progress.env_steps
-        trainer._collect()
-        trainer._update(before, trainer.progress.env_steps)
-
     for _ in range(2):
-        iterate()
+        trainer.iterate()
     sync = torch.cuda.synchronize if torch.cuda.is_available() else (lambda: None)
     if torch.cuda.is_available():
         torch.cuda.reset_peak_memory_stats()
     sync()
     steps, updates, start = trainer.progress.env_steps, trainer.progress.updates, time.perf_counter()
     while time.perf_counter() - start < seconds:
-        iterate()
+        trainer.iterate()
     sync()
     wall = time.perf_counter() - start
     steps, updates = trainer.progress.env_steps - steps, trainer.progress.updates - updates

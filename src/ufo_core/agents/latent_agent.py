@@ -143,10 +143,13 @@ class LatentActorCritic:
         pick = lambda prefix: {k[len(prefix):]: v for k, v in inputs.items() if k.startswith(prefix)}  # noqa: E731
         return self.nets.normalizer(pick("expert/obs/")), self.nets.normalizer(pick("expert/next/"))
 
-    def _policy_action(self, obs: Obs, z: Tensor) -> Tensor:
-        """a ~ π(obs, z) with the fixed, clipped exploration noise of TD targets and the actor loss."""
+    def _policy_action(self, obs: Obs, z: Tensor, *, mean: Tensor | None = None) -> Tensor:
+        """a ~ π(obs, z) with the fixed, clipped exploration noise of TD targets and the actor loss. `mean`:
+        π's mean at (obs, z) if already computed with the same weights (two TD targets of one update share
+        it: the same arithmetic, one actor forward fewer; each still draws its own noise)."""
         cfg = self.cfg
-        mean = self.nets.actor(concat(obs, cfg.actor.keys), z)
+        if mean is None:
+            mean = self.nets.actor(concat(obs, cfg.actor.keys), z)
         return sample_action(mean, cfg.actor_std, cfg.stddev_clip, self.generator)
 
     # ------------------------------------------------------------------ critics and actor

@@ -86,6 +86,10 @@ class TrainConfig(StrictModel):
     #: compile the networks for the gradient steps (torch.compile: fused elementwise kernels; the first
     #: updates take minutes to compile). Acting and evaluation stay eager
     compile: bool = False
+    #: enqueue a vector step's gradient steps before simulating it, so that a CPU simulator steps while the GPU
+    #: learns (the updates then read the replay without that step's transitions: one vector step older). False:
+    #: simulate, store, then update, the reference's order (nothing overlaps)
+    overlap_collection: bool = True
     #: cap this process's PyTorch GPU memory (e.g. 24 to check that a preset fits a 24 GB card); the
     #: simulator's own buffers (MuJoCo-Warp) are allocated outside PyTorch and are not counted
     gpu_memory_gb: float | None = Field(None, gt=0)

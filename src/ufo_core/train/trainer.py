@@ -152,6 +152,18 @@ class Progress:
     updates: int = 0
 
 
+@dataclass
+class _Acting:
+    """A vector step between acting and simulating: what was observed, the latents and actions (on the
+    learner's device), the actions on the simulator's device, and the event their copy there completes at."""
+
+    obs: dict[str, torch.Tensor]
+    z: torch.Tensor
+    action: torch.Tensor
+    sim_action: torch.Tensor
+    ready: torch.cuda.Event | None
+
+
 class Trainer:
     def __init__(self, cfg: RunConfig, run_dir: Path, agent_cls: type[Agent], *, env: HumanoidEnv | None = None,
                  dist: Distributed | None = None):
@@ -200,6 +212,7 @@ class Trainer:
         self.obs: dict[str, torch.Tensor] | None = None
         self._sums: dict[str, torch.Tensor] = {}
         self._counts: dict[str, int] = {}
+        self._finite: torch.Tensor | None = None  # whether every update since the last row had finite metrics
         self.tracking_eval = None  # built at the first evaluation
         for message in schedule_warnings(cfg, agent_cls, dist.world_size) if dist.is_main else ():
             warnings.warn(message, ScheduleWarning, stacklevel=2)
@@ -309,16 +322,14 @@ class Trainer:
                 self.obs = {k: v.to(dev) for k, v in env.reset().items()}
             clock, last_steps, last_updates = time.perf_counter(), self.progress.env_steps, self.progress.updates
             while self.progress.env_steps < t.env_steps:
-                before = self.progress.env_steps
-                self._collect()
-                after = self.progress.env_steps
-                self._update(before, after)
+                before, after = self.iterate()
                 if on_step:
                     on_step(after, self.progress.updates)
                 # The budget is checked after every vector step (one scalar collective when several ranks
                 # train), so a run stops within one iteration of it, with a last row and a checkpoint.
                 out_of_time = deadline is not None and self.dist.any_true(time.perf_counter() > deadline)
                 if _crossed(before, after, t.log_every) or after >= t.env_steps or out_of_time:
+                    self._check_finite()  # before the row is logged and before any checkpoint
                     now = time.perf_counter()
                     row = self._row(now - clock, after - last_steps, self.progress.updates - last_updates)
                     if t.eval_every and _crossed(last_steps, after, t.eval_every) and env.motions is not None:
@@ -379,16 +390,48 @@ class Trainer:
         write_run_report(self.run_dir, title=f"{cfg.algo} on {cfg.robot}", facts=facts, rows=rows,
                          preset=cfg.preset, notes=notes)
 
-    def _collect(self) -> None:
+    def iterate(self) -> tuple[int, int]:
+        """One vector step and the gradient steps it is due; returns the env-step count before and after.
+
+        With `train.overlap_collection` the order is act, enqueue the updates, simulate, store: the action's
+        copy to the simulator is started before the updates are launched, so waiting for it does not wait for
+        them, and a CPU simulator steps while the GPU learns (on one device nothing changes but the order)."""
+        before = self.progress.env_steps
+        after = before + self.env.num_envs * self.dist.world_size
+        acting = self._act()
+        if self.cfg.train.overlap_collection:
+            self._update(before, after, pending=self.env.num_envs)
+            self._collect(acting)
+        else:
+            self._collect(acting)
+            self._update(before, after)
+        return before, after
+
+    def _act(self) -> _Acting:
+        """This vector step's latents and actions, with the actions' copy to the simulator's device started."""
         env, dev, t = self.env, self.device, self.cfg.train
-        obs = self.obs
-        z = self.agent.rollout_latents(obs, env.episode_step.to(dev))
+        z = self.agent.rollout_latents(self.obs, env.episode_step.to(dev))
         if self.progress.env_steps < t.seed_steps:
             action = 2 * torch.rand(env.num_envs, env.spec.num_joints, generator=self.generator, device=dev) - 1
         else:
             with torch.no_grad():
-                action = self.agent.act(obs, z, deterministic=False)
-        res = env.step(action)
+                action = self.agent.act(self.obs, z, deterministic=False)
+        if env.device == dev:
+            return _Acting(self.obs, z, action, action, None)
+        copied = action.to(env.device, non_blocking=True)  # pinned host memory when it leaves a GPU
+        ready = None
+        if dev.type == "cuda":
+            ready = torch.cuda.Event()
+            ready.record()
+        return _Acting(self.obs, z, action, copied, ready)
+
+    def _collect(self, acting: _Acting) -> None:
+        """Step the worlds with `acting`'s actions and store the transitions."""
+        env, dev = self.env, self.device
+        obs, z, action = acting.obs, acting.z, acting.action
+        if acting.ready is not None:
+            acting.ready.synchronize()  # the copy only, not the updates launched after it
+        res = env.step(acting.sim_action)
         done = (res.terminated | res.truncated).to(dev)
         step = {f"obs/{k}": v for k, v in obs.items()}
         step |= {"action": action, "z": z, "terminated": res.terminated.to(dev)}
@@ -410,11 +453,14 @@ class Trainer:
         self.obs = {k: v.to(dev) for k, v in res.obs.items()}
         self.progress.env_steps += env.num_envs * self.dist.world_size
 
-    def _update(self, before: int, after: int) -> None:
+    def _update(self, before: int, after: int, *, pending: int = 0) -> None:
+        """The gradient steps due for the vector step from `before` to `after` env steps; `pending`: that step's
+        transitions not yet stored (overlapped collection), counted as if they were."""
         t = self.cfg.train
         before, after = before // self.dist.world_size, after // self.dist.world_size  # this rank's transitions
+        stored = len(self.replay) + pending
         # A resume without the replay buffer collects (with the policy) until replay holds seed_steps again.
-        if after <= t.seed_steps or len(self.replay) <= min(t.seed_steps, self.replay.capacity // 2) \
+        if after <= t.seed_steps or stored <= min(t.seed_steps, self.replay.capacity // 2) \
                 or t.num_updates == 0:
             return
         rounds = after // t.update_every - max(before, t.seed_steps) // t.update_every
@@ -425,9 +471,9 @@ class Trainer:
             self.progress.updates += 1
             for k, v in metrics.items():
                 self._accumulate(f"train/{k}", v.detach())
-        values = torch.stack([v.float() for v in metrics.values()]) if metrics else torch.zeros(1)
-        if not self.dist.all_true(bool(torch.isfinite(values).all())):
-            self._fail_nonfinite(metrics)
+        if metrics:  # checked at the next row (`_check_finite`): reading the flag here would wait for the GPU
+            finite = torch.isfinite(torch.stack([v.float() for v in metrics.values()])).all()
+            self._finite = finite if self._finite is None else self._finite & finite
 
     def _accumulate(self, key: str, value: torch.Tensor) -> None:
         self._sums[key] = self._sums[key] + value if key in self._sums else value.clone()
@@ -447,8 +493,19 @@ class Trainer:
         self._sums, self._counts = {}, {}
         return row
 
-    def _fail_nonfinite(self, metrics: dict[str, torch.Tensor]) -> None:
-        bad_metrics = [k for k, v in metrics.items() if not bool(torch.isfinite(v).all())]
+    def _check_finite(self) -> None:
+        """Stop the run if an update since the last row produced a non-finite metric. Checked once per row
+        rather than per update: the flag lives on the device, and reading it after every update would make the
+        host wait for the GPU once per iteration. Rows and checkpoints come after this check, so neither ever
+        holds a blown-up state; at most one row's worth of updates is wasted."""
+        finite, self._finite = self._finite, None
+        if not self.dist.all_true(finite is None or bool(finite)):
+            self._fail_nonfinite()
+
+    def _fail_nonfinite(self) -> None:
+        # the row's running sums hold every metric of every update since the last row
+        bad_metrics = [k.removeprefix("train/") for k, v in self._sums.items()
+                       if k.startswith("train/") and not bool(torch.isfinite(v).all())]
         bad_tensors = []
         for name, tensor in _tensors(self.agent.state_dict()):
             if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
@@ -458,7 +515,7 @@ class Trainer:
         path = self.run_dir / ("nonfinite.json" if self.dist.is_main else f"nonfinite_rank{self.dist.rank}.json")
         path.write_text(json.dumps(report, indent=2))
         raise NonFiniteError(
-            f"non-finite values after update {self.progress.updates} (env step {self.progress.env_steps}): metrics "
+            f"non-finite values by update {self.progress.updates} (env step {self.progress.env_steps}): metrics "
             f"{bad_metrics}, tensors {bad_tensors[:5]}{' ...' if len(bad_tensors) > 5 else ''}. Nothing was "
             f"checkpointed from this state; report: {path}. Lower the learning rates or set train.seed to retry.")
 

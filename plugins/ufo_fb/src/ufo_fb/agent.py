@@ -135,10 +135,14 @@ class FBAgent(LatentActorCritic):
             self._fresh_latents = mixed
             z = relabel(rollout_z, mixed, cfg.relabel_ratio, generator=g)
 
-        metrics |= self._update_fb(obs, action, next_obs, b, z, discount)
+        # π's mean at the next states, once: the FB targets and the critics' TD targets both act there, with
+        # the same actor weights (only F and B step in between)
+        with torch.no_grad():
+            next_mean = n.actor(concat(next_obs, cfg.actor.keys), z)
+        metrics |= self._update_fb(obs, action, next_obs, b, z, discount, next_mean)
         if self.cpr or self.aux:
             with torch.no_grad():
-                next_action = self._policy_action(next_obs, z)
+                next_action = self._policy_action(next_obs, z, mean=next_mean)
             td = {"obs": obs, "action": action, "z": z, "next_obs": next_obs, "next_action": next_action,
                   "discount": discount}
             if self.cpr:
@@ -156,12 +160,12 @@ class FBAgent(LatentActorCritic):
         self._update_aux_target()
         return metrics
 
-    def _update_fb(self, obs, action, next_obs, b, z, discount) -> dict[str, Tensor]:
-        """`b`: B(next_obs) with its graph."""
+    def _update_fb(self, obs, action, next_obs, b, z, discount, next_mean) -> dict[str, Tensor]:
+        """`b`: B(next_obs) with its graph; `next_mean`: π's mean at (next_obs, z)."""
         cfg, n = self.cfg, self.nets
         fkeys, bkeys = cfg.forward.keys, cfg.backward.keys
         with torch.no_grad(), record_function("ufo/fb_targets"):
-            next_action = self._policy_action(next_obs, z)
+            next_action = self._policy_action(next_obs, z, mean=next_mean)
             target_f = n.target_forward_map(concat(next_obs, fkeys), z, next_action)  # (k, N, d)
             target_b = n.target_backward_map(concat(next_obs, bkeys))  # (N, d)
             target_m = pessimistic(target_f @ target_b.T, cfg.fb_pessimism)  # (N, N)
