@@ -152,3 +152,31 @@ def test_max_seconds_stops_after_the_vector_step_that_passes_it_with_a_row_and_a
     rows = Trainer(cfg, tmp_path / "run", agent).run()
     assert [int(r["env_steps"]) for r in rows] == [0, 8]  # the step-0 evaluation, then one vector step
     assert resolve_checkpoint(tmp_path / "run").name == "step_000000000008"
+
+
+@pytest.mark.parametrize("overlap", [True, False])
+def test_overlapped_collection_updates_before_storing_and_keeps_the_schedule(tmp_path: Path, overlap: bool):
+    """With `train.overlap_collection` a vector step's updates are launched before its transitions are stored
+    (so a CPU simulator can step while the GPU learns); without it, after, as the reference does. Either way
+    the run makes exactly the planned number of updates."""
+    from ufo_core.train.trainer import planned_updates
+
+    cfg, agent = small_config(1024, f"train.overlap_collection={str(overlap).lower()}", "train.eval_every=0")
+    trainer = Trainer(cfg, tmp_path, agent)
+    seen: list[tuple[int, int]] = []  # (env steps counted so far, transitions stored) at each update
+    update = trainer.replicas.update
+
+    def spying(replay):
+        seen.append((trainer.progress.env_steps, len(replay)))
+        return update(replay)
+
+    trainer.replicas.update = spying
+    trainer.run()
+    assert trainer.progress.updates == len(seen) == planned_updates(cfg) > 0
+    worlds = cfg.env.num_envs
+    # the counter moves with the store; overlapped, the updates of a step see neither yet
+    assert all(stored == steps for steps, stored in seen), seen
+    # the first round is due at the vector step that crosses the first multiple of update_every after the
+    # seed phase (640 here); overlapped, its updates see the replay as it was before that step
+    due = (cfg.train.seed_steps // cfg.train.update_every + 1) * cfg.train.update_every
+    assert seen[0][0] == (due - worlds if overlap else due), seen
