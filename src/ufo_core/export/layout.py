@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 from ufo_core.deploy.contract import ObservationKey, Observations, Segment
 from ufo_core.env import observations as ob
-from ufo_core.env.aux_terms import AUX_NAMES
 from ufo_core.env.config import EnvConfig
 from ufo_core.env.humanoid import HumanoidEnv
 from ufo_core.robot.model import RobotModel
@@ -34,15 +33,9 @@ class EnvLayout:
     def spec(self) -> RobotSpec:
         return self.robot.spec
 
-    @property
-    def observation_dims(self) -> dict[str, int]:
-        """`HumanoidEnv.observation_dims` of this robot and these settings."""
-        return ob.observation_dims(self.spec.num_joints, self.cfg.history_length, len(self.robot.body_names))
-
-    @property
-    def aux_names(self) -> tuple[str, ...]:
-        """`HumanoidEnv.aux_names`."""
-        return AUX_NAMES
+    # the environment's own properties (they read only `spec`, `cfg` and `robot`), so the two cannot disagree
+    observation_dims = HumanoidEnv.observation_dims
+    aux_names = HumanoidEnv.aux_names
 
 
 def observation_layout(env: HumanoidEnv | EnvLayout) -> Observations:
