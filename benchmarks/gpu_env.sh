@@ -3,7 +3,9 @@
 # changed since the last call on a warm machine is what runs; /tmp/site2 holds the installed distributions'
 # metadata (entry points: robots, agents). Usage: . benchmarks/gpu_env.sh
 if [ ! -d /tmp/site2/ufo_core ]; then
-  pip install -q --no-deps --no-build-isolation --target /tmp/site2 . plugins/ufo_robots plugins/ufo_fb plugins/ufo_tech >/dev/null
+  # the payload's setuptools (/tmp/site) builds the metadata: the project needs >= 77, the image's may be older
+  PYTHONPATH=/tmp/site pip install -q --no-deps --no-build-isolation --target /tmp/site2 . plugins/ufo_robots \
+    plugins/ufo_fb plugins/ufo_tech >/dev/null
 fi
 export PYTHONPATH=$PWD/src:$PWD/plugins/ufo_robots/src:$PWD/plugins/ufo_fb/src:$PWD/plugins/ufo_tech/src:/tmp/site:/tmp/site2
 export UFO_G1_MJCF=$PWD/.gpu-model/g1/g1_simplified.xml

@@ -22,7 +22,9 @@ dl() {
 }
 rm -rf .gpu-lite && mkdir -p .gpu-lite/model "$work/pot"
 for p in mujoco==4.0.1 mujoco-core==4.0.1 pluggy pydantic pydantic-core annotated-types typing-inspection \
-         gymnasium farama-notifications pyzmq etils glfw pyopengl; do dl .gpu-lite "$p"; done
+         gymnasium farama-notifications pyzmq etils glfw pyopengl setuptools==80.9.0; do dl .gpu-lite "$p"; done
+# setuptools: building this project's metadata there (benchmarks/gpu_env.sh) needs >= 77 (SPDX license strings),
+# newer than the image may hold
 dl "$work" pot==0.9.7.post1
 (cd "$work/pot" && unzip -q "$work"/pot-*.whl && rm ot/bsp/bsp_wrap.*.so \
   && printf '%s\n' '"""Stand-in for POT'"'"'s BSP-OT extension, left out of the GPU payload for its size."""' \

@@ -15,8 +15,8 @@ Four tables, written as Markdown next to the JSON (`<out>.md`):
    Polyak averages.
 3. **GEMMs.** Every matmul kernel of that step with the op that launched it and its shapes, its achieved
    TFLOP/s, and whether it is a Hopper (sm90) kernel; then each dense-layer shape of the networks timed alone,
-   forward and backward in bfloat16: the layer's batched matmul (what the code runs) against one plain GEMM
-   with the members' weights side by side (what a shared input allows).
+   forward and backward in bfloat16: the plain batched matmul against the padded one the layers run on CUDA
+   where a width is not a multiple of 8 (`ufo_core.nn.layers.aligned_baddbmm`).
 4. **The host.** One trainer iteration split: collection (acting, simulation, replay writes), each update's
    draw (replay indexing, Python) and graph launch, and the wait for the GPU at the end.
 """
@@ -36,7 +36,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from train_throughput import build, fill_seed_phase, matmul_peak
 
-from ufo_core.nn.layers import DenseParallel
+from ufo_core.nn.layers import ALIGN, DenseParallel, aligned_baddbmm
 from ufo_core.versions import simulator_line
 
 CATEGORIES = (  # first match wins; lower-case kernel names
@@ -205,7 +205,7 @@ def phases(agent, replay) -> tuple[dict, list[dict]]:
 
 def dense_layer_gemms(agent, replay) -> list[dict]:
     """Each (members, batch, in, out) dense-layer shape of one update, timed alone in bfloat16 (forward and
-    backward, 20 repetitions): the batched matmul the layer runs against one GEMM over side-by-side weights."""
+    backward, 20 repetitions): plain against padded to aligned widths."""
     seen: dict[tuple, int] = defaultdict(int)
 
     def hook(module: DenseParallel, inputs, _output) -> None:
@@ -225,25 +225,21 @@ def dense_layer_gemms(agent, replay) -> list[dict]:
 
 
 def _dense_shape(n: int, batch: int, d_in: int, d_out: int, shared: bool) -> dict:
-    """One dense-layer shape, forward and backward in bfloat16: the batched matmul against one GEMM."""
+    """One dense-layer shape, forward and backward in bfloat16: the plain batched matmul against the padded one
+    the layer runs on CUDA where a width is not a multiple of 8 (`aligned_baddbmm`), with their GEMM kernels."""
     flops = 3 * 2.0 * n * batch * d_in * d_out  # forward + two backward GEMMs
     dev, bf = "cuda", torch.bfloat16
     w = torch.randn(n, d_in, d_out, device=dev, dtype=bf, requires_grad=True)
     bias = torch.zeros(n, 1, d_out, device=dev, dtype=bf, requires_grad=True)
-    xin = torch.randn(batch, d_in, device=dev, dtype=bf, requires_grad=True)
-    x_per = torch.randn(n, batch, d_in, device=dev, dtype=bf, requires_grad=True)
-    w_cat = torch.randn(d_in, n * d_out, device=dev, dtype=bf, requires_grad=True)
-    b_cat = torch.zeros(n * d_out, device=dev, dtype=bf, requires_grad=True)
-
-    def batched():
-        inp = xin.unsqueeze(0).expand(n, -1, -1) if shared else x_per
-        torch.baddbmm(bias, inp, w).sum().backward()
-
-    def one_gemm():
-        torch.addmm(b_cat, xin, w_cat).view(batch, n, d_out).sum().backward()
+    x = (torch.randn(batch, d_in, device=dev, dtype=bf).unsqueeze(0).expand(n, -1, -1) if shared
+         else torch.randn(n, batch, d_in, device=dev, dtype=bf)).requires_grad_(True)
 
     row = {"members": n, "batch": batch, "in": d_in, "out": d_out, "shared_input": shared}
-    for label, fn in (("batched", batched), ("one_gemm", one_gemm)) if shared else (("batched", batched),):
+    variants = [("plain", torch.baddbmm)]
+    if d_in % ALIGN or d_out % ALIGN:
+        variants.append(("aligned", aligned_baddbmm))
+    for label, op in variants:
+        fn = lambda op=op: op(bias, x, w).sum().backward()  # noqa: E731
         us = _time_us(fn)
         kernels = sorted({k for k, _ in _device_kernels(_profiled(fn)) if category(k) == "GEMM"})
         row[label] = {"us": round(us, 1), "tflops": round(flops / us / 1e6, 1), "kernels": [k[:120] for k in kernels]}
@@ -328,14 +324,14 @@ def markdown(r: dict) -> str:
     lines += [f"| {x['op']} | {x['shapes']} | `{x['kernel'][:70]}` | {x['calls']} | {x['us'] / 1e3:.3f} |"
               f" {x['tflops']} | {'yes' if x['hopper'] else '**no**'} |" for x in r["gemms"][:40]]
     lines += ["", "Dense-layer shapes alone (bfloat16, forward + backward):", "",
-              "| members × batch × in → out | shared input | calls | batched µs (TFLOP/s) | one GEMM µs (TFLOP/s) |"
-              " batched kernels |", "|---|---|---|---|---|---|"]
+              "| members × batch × in → out | calls | plain µs (TFLOP/s) | plain kernels | padded µs (TFLOP/s) |"
+              " padded kernels |", "|---|---|---|---|---|---|"]
+    def timed(v: dict | None) -> str:
+        return f"{v['us']} ({v['tflops']}) | {', '.join(v['kernels'])[:90]}" if v else "– | "
+
     for d in r["dense_layers"]:
-        one = d.get("one_gemm")
-        one_text = f"{one['us']} ({one['tflops']})" if one else "–"
-        lines.append(f"| {d['members']} × {d['batch']} × {d['in']} → {d['out']} | {d['shared_input']} |"
-                     f" {d['calls_per_update']} | {d['batched']['us']} ({d['batched']['tflops']}) |"
-                     f" {one_text} | {', '.join(d['batched']['kernels'])[:120]} |")
+        lines.append(f"| {d['members']} × {d['batch']} × {d['in']} → {d['out']} | {d['calls_per_update']} |"
+                     f" {timed(d['plain'])} | {timed(d.get('aligned'))} |")
     lines += ["", "## 4. The host, per trainer iteration", "", "| part | ms |", "|---|---|"]
     lines += [f"| {k} | {v} |" for k, v in host.items()]
     return "\n".join(lines) + "\n"

@@ -223,3 +223,55 @@ def test_forward_map_parameter_count_by_hand(paper_models: dict[str, nn.Module])
     per_member += block(2048, 256)
     assert _count(paper_models["forward"]) == 2 * per_member
     assert math.isclose(per_member / 1e6, 67.93, abs_tol=0.01)
+
+
+def _grads(fn, *tensors):
+    leaves = [t.detach().clone().requires_grad_(True) for t in tensors]
+    out = fn(*leaves)
+    (out * torch.linspace(-1, 1, out.numel()).view_as(out).to(out.dtype)).sum().backward()
+    return out.detach(), [t.grad for t in leaves]
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.bfloat16])
+@pytest.mark.parametrize("shape", [(2, 6, 957, 29), (1, 4, 465, 16), (2, 3, 16, 1), (2, 5, 16, 24)])
+def test_aligned_gemms_give_the_unpadded_values_and_gradients(shape, dtype):
+    """The padded GEMMs (aligned widths for cuBLAS's Hopper kernels) add exact zeros: values and gradients of
+    the unpadded tensors equal the plain ops', and a padded output keeps the plain shape."""
+    from ufo_core.nn.layers import aligned_baddbmm, aligned_linear
+
+    n, batch, d_in, d_out = shape
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(n, batch, d_in, generator=g).to(dtype)
+    w = torch.randn(n, d_in, d_out, generator=g).to(dtype)
+    b = torch.randn(n, 1, d_out, generator=g).to(dtype)
+    tol = {"atol": 1e-10, "rtol": 1e-10} if dtype == torch.float64 else {"atol": 0.1, "rtol": 2e-2}
+    plain, plain_grads = _grads(torch.baddbmm, b, x, w)
+    padded, padded_grads = _grads(aligned_baddbmm, b, x, w)
+    assert padded.shape == plain.shape == (n, batch, d_out)
+    torch.testing.assert_close(padded, plain, **tol)
+    for got, want in zip(padded_grads, plain_grads, strict=True):
+        assert got.shape == want.shape
+        torch.testing.assert_close(got, want, **tol)
+
+    x2, w2, b2 = x[0], w[0].T.contiguous(), b[0, 0]  # nn.Linear's layout: weight (out, in)
+    plain, plain_grads = _grads(torch.nn.functional.linear, x2, w2, b2)
+    padded, padded_grads = _grads(aligned_linear, x2, w2, b2)
+    torch.testing.assert_close(padded, plain, **tol)
+    for got, want in zip(padded_grads, plain_grads, strict=True):
+        torch.testing.assert_close(got, want, **tol)
+
+
+def test_aligned_linear_keeps_the_double_backward_of_a_gradient_penalty():
+    """The discriminator's gradient penalty differentiates its input gradient: the padded path must too."""
+    from ufo_core.nn.layers import aligned_linear
+
+    g = torch.Generator().manual_seed(1)
+    w = torch.randn(5, 13, generator=g, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(7, 13, generator=g, dtype=torch.float64, requires_grad=True)
+
+    def penalty(linear):
+        out = torch.tanh(linear(x, w, None)).sum()
+        (grad_x,) = torch.autograd.grad(out, x, create_graph=True)
+        return torch.autograd.grad(grad_x.square().sum(), w)[0]
+
+    torch.testing.assert_close(penalty(aligned_linear), penalty(torch.nn.functional.linear))

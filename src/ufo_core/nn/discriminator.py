@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ufo_core.nn.layers import initialise
+from ufo_core.nn.layers import AlignedLinear, initialise
 from ufo_core.nn.precision import MixedPrecisionNetwork, widen
 
 
@@ -23,10 +23,10 @@ class Discriminator(MixedPrecisionNetwork):
         super().__init__()
         if hidden_layers < 1:
             raise ValueError(f"Discriminator needs hidden_layers >= 1, got {hidden_layers}")
-        layers: list[nn.Module] = [nn.Linear(z_dim + obs_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()]
+        layers: list[nn.Module] = [AlignedLinear(z_dim + obs_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()]
         for _ in range(hidden_layers - 1):
-            layers += [nn.Linear(hidden, hidden), nn.ReLU()]
-        layers.append(nn.Linear(hidden, 1))
+            layers += [AlignedLinear(hidden, hidden), nn.ReLU()]
+        layers.append(AlignedLinear(hidden, 1))
         self.net = nn.Sequential(*layers)
         initialise(self)
 

@@ -57,6 +57,52 @@ def _orthogonal_(weight: Tensor, gain: float) -> None:
     weight.copy_(gain * q)
 
 
+#: elements (16 bytes of bfloat16): cuBLAS runs a half-precision GEMM on Hopper's sm90 kernels only when every
+#: leading dimension is a multiple of this; otherwise it falls back to sm75-era CUTLASS kernels, 3-4x slower
+#: per FLOP. Observation widths (957 = 928 + 29 joints for the G1's F and critics) and 29-wide action heads miss it.
+ALIGN = 8
+
+
+def _misalignment(in_dim: int, out_dim: int) -> tuple[int, int]:
+    return -in_dim % ALIGN, -out_dim % ALIGN
+
+
+def aligned_baddbmm(bias: Tensor, x: Tensor, weight: Tensor) -> Tensor:
+    """`torch.baddbmm(bias, x, weight)` with the contracted and output widths zero-padded to multiples of
+    `ALIGN`: the padded rows and columns add exact zeros, so the values are the unpadded ones, while every
+    GEMM of the forward and backward (x·W, xᵀ·g, g·Wᵀ) has aligned leading dimensions. The gradients flow
+    back to the unpadded tensors through the pads."""
+    pad_in, pad_out = _misalignment(weight.shape[-2], weight.shape[-1])
+    if pad_in:
+        x, weight = F.pad(x, (0, pad_in)), F.pad(weight, (0, 0, 0, pad_in))
+    if pad_out:
+        weight, bias = F.pad(weight, (0, pad_out)), F.pad(bias, (0, pad_out))
+    out = torch.baddbmm(bias, x, weight)
+    return out[..., : out.shape[-1] - pad_out] if pad_out else out
+
+
+def aligned_linear(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
+    """`F.linear` with the same padding as `aligned_baddbmm` (`weight` is (out, in))."""
+    pad_in, pad_out = _misalignment(weight.shape[1], weight.shape[0])
+    if pad_in:
+        x, weight = F.pad(x, (0, pad_in)), F.pad(weight, (0, pad_in))
+    if pad_out:
+        weight = F.pad(weight, (0, 0, 0, pad_out))
+        bias = None if bias is None else F.pad(bias, (0, pad_out))
+    out = F.linear(x, weight, bias)
+    return out[..., : out.shape[-1] - pad_out] if pad_out else out
+
+
+class AlignedLinear(nn.Linear):
+    """`nn.Linear` whose GEMMs are padded to aligned widths on CUDA (`aligned_linear`). Same parameters and
+    state-dict keys as `nn.Linear`; on a CPU (and so in ONNX export, which traces on the CPU) it is `nn.Linear`."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if x.is_cuda:
+            return aligned_linear(x, self.weight, self.bias)
+        return super().forward(x)
+
+
 class DenseParallel(nn.Module):
     """``n`` independent affine maps applied in one ``baddbmm``: (n, B, in_dim) -> (n, B, out_dim)."""
 
@@ -78,6 +124,8 @@ class DenseParallel(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         if x.dim() == 2:  # a shared input: every member sees the same batch
             x = x.unsqueeze(0).expand(self.n, -1, -1)
+        if x.is_cuda:  # padded where a width is misaligned (the first layers and the heads); exact either way
+            return aligned_baddbmm(self.bias, x, self.weight)
         return torch.baddbmm(self.bias, x, self.weight)
 
     def extra_repr(self) -> str:
@@ -274,10 +322,10 @@ class LatentEncoder(MixedPrecisionNetwork):
         super().__init__()
         if hidden_layers < 1:
             raise ValueError(f"LatentEncoder needs hidden_layers >= 1, got {hidden_layers}")
-        layers: list[nn.Module] = [nn.Linear(in_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()]
+        layers: list[nn.Module] = [AlignedLinear(in_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()]
         for _ in range(hidden_layers - 1):
-            layers += [nn.Linear(hidden, hidden), nn.ReLU()]
-        layers.append(nn.Linear(hidden, z_dim))
+            layers += [AlignedLinear(hidden, hidden), nn.ReLU()]
+        layers.append(AlignedLinear(hidden, z_dim))
         self.net = nn.Sequential(*layers)
         self.norm = norm
         initialise(self)
