@@ -46,7 +46,8 @@ pip install -q --no-index --no-deps --no-compile --target /tmp/site .gpu-lite/*.
 tar -xJf .gpu-lite/pot_slim.tar.xz -C /tmp/site
 mkdir -p /tmp/ufo-gpu/model && cp -r .gpu-lite/model/* /tmp/ufo-gpu/model/
 tar -xJf .gpu-lite/lafan1_g1.tar.xz -C /tmp/ufo-gpu
-tar -xJf .gpu-lite/g1_moves.tar.xz -C /tmp/ufo-gpu
+# g1_moves (evaluation runs only) may be left out to fit a call's 64 MiB beside a larger checkout
+[ ! -f .gpu-lite/g1_moves.tar.xz ] || tar -xJf .gpu-lite/g1_moves.tar.xz -C /tmp/ufo-gpu
 for f in .gpu-lite/gl/*.deb; do dpkg -x "$f" /; done
 ldconfig
 SETUP
