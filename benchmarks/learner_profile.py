@@ -150,17 +150,16 @@ def _phase_of(t: float, ranges: list[tuple[str, float, float]], backwards: list[
 
 
 def _gemm_flops(op: str, shapes: list) -> float | None:
-    dims = [s for s in shapes if isinstance(s, list | tuple) and len(s) in (2, 3)]
-    try:
-        if op in ("aten::bmm", "aten::baddbmm") and len(dims) >= 2:
-            (b, m, k), (_, _, n) = dims[-2], dims[-1]
-            return 2.0 * b * m * k * n
-        if op in ("aten::mm", "aten::addmm") and len(dims) >= 2:
-            (m, k), (_, n) = dims[-2], dims[-1]
-            return 2.0 * m * k * n
-    except ValueError:
+    """FLOPs of one matmul launch from its recorded input shapes: (self, batch1, batch2, ...) for baddbmm and
+    addmm, whose `self` is the added term and whose `out`, when given, is recorded last; (a, b) for bmm and mm."""
+    operands = {"aten::bmm": (0, 1), "aten::mm": (0, 1), "aten::baddbmm": (1, 2), "aten::addmm": (1, 2)}.get(op)
+    if operands is None or len(shapes) <= operands[1]:
         return None
-    return None
+    a, b = shapes[operands[0]], shapes[operands[1]]
+    if len(a) != len(b) or len(a) not in (2, 3):
+        return None
+    batch = a[0] if len(a) == 3 else 1
+    return 2.0 * batch * a[-2] * a[-1] * b[-1]
 
 
 def phases(agent, replay) -> tuple[dict, list[dict]]:

@@ -21,11 +21,13 @@ from ufo_core.env import quat
 
 ANG_VEL_SCALE = 0.25
 HISTORY_KEYS = ("actions", "base_ang_vel", "dof_pos", "dof_vel", "projected_gravity")
-_DOWN = (0.0, 0.0, -1.0)
 
 
 def projected_gravity(root_quat: torch.Tensor) -> torch.Tensor:
-    down = torch.tensor(_DOWN, dtype=root_quat.dtype, device=root_quat.device).expand(*root_quat.shape[:-1], 3)
+    # made on the device: a host-built constant would be copied there on every call, and that copy makes the host
+    # wait for the GPU (the expert draw of every learner update computes this; benchmarks/sync_points.py)
+    down = torch.zeros(*root_quat.shape[:-1], 3, dtype=root_quat.dtype, device=root_quat.device)
+    down[..., 2] = -1.0  # gravity, along the world's -z
     return quat.rotate_inverse(root_quat, down)
 
 
