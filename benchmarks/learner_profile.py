@@ -107,7 +107,9 @@ def _profiled(fn, *, shapes: bool = False):
 def _device_kernels(events) -> list[tuple[str, float]]:
     from torch.autograd import DeviceType
 
-    return [(e.name, e.time_range.end - e.time_range.start) for e in events if e.device_type == DeviceType.CUDA]
+    # the learner's profiler ranges also appear on the device's timeline, as spans over their kernels: not kernels
+    return [(e.name, e.time_range.end - e.time_range.start) for e in events
+            if e.device_type == DeviceType.CUDA and not e.name.startswith("ufo/")]
 
 
 def graph_kernels(agent, replay, updates: int) -> dict:
