@@ -206,7 +206,7 @@ def phases(agent, replay) -> tuple[dict, list[dict]]:
 
 def dense_layer_gemms(agent, replay) -> list[dict]:
     """Each (members, batch, in, out) dense-layer shape of one update, timed alone in bfloat16 (forward and
-    backward, 20 repetitions): plain against padded to aligned widths."""
+    backward, 20 replays of a recorded graph): plain against padded to aligned widths."""
     seen: dict[tuple, int] = defaultdict(int)
 
     def hook(module: DenseParallel, inputs, _output) -> None:
@@ -241,22 +241,38 @@ def _dense_shape(n: int, batch: int, d_in: int, d_out: int, shared: bool) -> dic
         variants.append(("aligned", aligned_baddbmm))
     for label, op in variants:
         fn = lambda op=op: op(bias, x, w).sum().backward()  # noqa: E731
-        us = _time_us(fn)
+        us, graphed = _time_us(fn)
         kernels = sorted({k for k, _ in _device_kernels(_profiled(fn)) if category(k) == "GEMM"})
-        row[label] = {"us": round(us, 1), "tflops": round(flops / us / 1e6, 1), "kernels": [k[:120] for k in kernels]}
+        row[label] = {"us": round(us, 1), "tflops": round(flops / us / 1e6, 1), "gpu_time": graphed,
+                      "kernels": [k[:120] for k in kernels]}
     return row
 
 
-def _time_us(fn, reps: int = 20) -> float:
-    for _ in range(3):
-        fn()
+def _time_us(fn, reps: int = 20) -> tuple[float, bool]:
+    """µs per call of `fn`, and whether that is GPU time: `fn` is recorded once as a CUDA graph and the replays are
+    timed, so Python's launches (≈ 0.5 ms for a layer's forward and backward, more than its kernels) do not count.
+    If the capture fails, the eager calls are timed instead (False: launch-bound figures)."""
+    side = torch.cuda.Stream()
+    side.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(side):  # warm-up off the default stream, as graph capture needs
+        for _ in range(3):
+            fn()
+    torch.cuda.current_stream().wait_stream(side)
+    run, graphed = fn, True
+    try:
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            fn()
+        run = graph.replay
+    except RuntimeError:
+        graphed = False
     start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
     start.record()
     for _ in range(reps):
-        fn()
+        run()
     end.record()
     end.synchronize()
-    return 1e3 * start.elapsed_time(end) / reps
+    return 1e3 * start.elapsed_time(end) / reps, graphed
 
 
 def host_split(trainer, iterations: int = 3) -> dict:
@@ -328,7 +344,10 @@ def markdown(r: dict) -> str:
               "| members × batch × in → out | calls | plain µs (TFLOP/s) | plain kernels | padded µs (TFLOP/s) |"
               " padded kernels |", "|---|---|---|---|---|---|"]
     def timed(v: dict | None) -> str:
-        return f"{v['us']} ({v['tflops']}) | {', '.join(v['kernels'])[:90]}" if v else "– | "
+        if not v:
+            return "– | "
+        bound = "" if v.get("gpu_time", True) else ", launch-bound"
+        return f"{v['us']} ({v['tflops']}{bound}) | {', '.join(v['kernels'])[:90]}"
 
     for d in r["dense_layers"]:
         lines.append(f"| {d['members']} × {d['batch']} × {d['in']} → {d['out']} | {d['calls_per_update']} |"
