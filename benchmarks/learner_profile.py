@@ -23,7 +23,6 @@ Four tables, written as Markdown next to the JSON (`<out>.md`):
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import sys
@@ -34,7 +33,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from train_throughput import build, fill_seed_phase, matmul_peak
+from train_throughput import build, fill_seed_phase, matmul_peak, run_arguments
 
 from ufo_core.nn.layers import ALIGN, DenseParallel, aligned_baddbmm
 from ufo_core.versions import simulator_line
@@ -59,12 +58,7 @@ def category(kernel: str) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algo", default="fb")
-    p.add_argument("--preset", default="paper")
-    p.add_argument("--num-envs", type=int, default=1024)
-    p.add_argument("--lafan", type=Path, required=True)
-    p.add_argument("--backend", default="mujoco")
+    p = run_arguments(__doc__, backend="mujoco")
     p.add_argument("--mode", default="graphs-bf16-compiled")
     p.add_argument("--updates", type=int, default=4, help="graph replays profiled")
     p.add_argument("--out", type=Path, required=True)

@@ -6,7 +6,6 @@ run under torch.cuda.set_sync_debug_mode("warn"), every synchronising call print
 
 from __future__ import annotations
 
-import argparse
 import sys
 import traceback
 import warnings
@@ -16,16 +15,11 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from train_throughput import build, fill_seed_phase
+from train_throughput import build, fill_seed_phase, run_arguments
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algo", default="fb")
-    p.add_argument("--preset", default="tiny")
-    p.add_argument("--num-envs", type=int, default=64)
-    p.add_argument("--lafan", type=Path, required=True)
-    p.add_argument("--backend", default="mujoco")
+    p = run_arguments(__doc__, preset="tiny", num_envs=64, backend="mujoco")
     p.add_argument("--run-dir", type=Path, default=Path("/tmp/ufo-sync"))
     p.add_argument("--set", dest="sets", action="append", default=[])
     args = p.parse_args()

@@ -51,13 +51,21 @@ JUDGED = 8
 LOSSES = ("fb_loss", "ortho_loss", "disc_loss", "critic_loss", "aux_critic_loss", "actor_loss", "te_loss")
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def run_arguments(description: str | None, *, preset: str = "paper", num_envs: int = 1024,
+                  backend: str = "mujoco-warp") -> argparse.ArgumentParser:
+    """The options every learner benchmark builds its trainer from (`build`): algorithm, preset, worlds, motion
+    data, simulator backend."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", default="fb")
-    p.add_argument("--preset", default="paper")
-    p.add_argument("--num-envs", type=int, default=1024)
+    p.add_argument("--preset", default=preset)
+    p.add_argument("--num-envs", type=int, default=num_envs)
     p.add_argument("--lafan", type=Path, required=True, help="LAFAN1 → G1 CSVs (../shared/data/motions/lafan1_g1)")
-    p.add_argument("--backend", default="mujoco-warp")
+    p.add_argument("--backend", default=backend)
+    return p
+
+
+def main() -> None:
+    p = run_arguments(__doc__)
     p.add_argument("--seconds", type=float, default=60.0, help="training wall time per mode")
     p.add_argument("--modes", default="eager-fp32,graphs-fp32,graphs-bf16")
     p.add_argument("--numerics-updates", type=int, default=24)
