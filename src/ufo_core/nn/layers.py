@@ -63,8 +63,24 @@ def _orthogonal_(weight: Tensor, gain: float) -> None:
 ALIGN = 8
 
 
-def _misalignment(in_dim: int, out_dim: int) -> tuple[int, int]:
-    return -in_dim % ALIGN, -out_dim % ALIGN
+def _padded(x: Tensor, weight: Tensor, bias: Tensor | None, *, in_axis: int, out_axis: int):
+    """(x, weight, bias, cut): the inputs of `x·W + b` with the contracted width (`weight`'s `in_axis`, `x`'s last)
+    and the output width (`out_axis`, `bias`'s last) zero-padded to multiples of `ALIGN`; `cut` is how many padded
+    output columns to drop."""
+    def pad(t: Tensor, axis: int, n: int) -> Tensor:
+        return F.pad(t, (0, 0) * (t.dim() - 1 - axis % t.dim()) + (0, n))
+
+    pad_in, pad_out = -weight.shape[in_axis] % ALIGN, -weight.shape[out_axis] % ALIGN
+    if pad_in:
+        x, weight = pad(x, -1, pad_in), pad(weight, in_axis, pad_in)
+    if pad_out:
+        weight = pad(weight, out_axis, pad_out)
+        bias = None if bias is None else pad(bias, -1, pad_out)
+    return x, weight, bias, pad_out
+
+
+def _uncut(out: Tensor, cut: int) -> Tensor:
+    return out[..., : out.shape[-1] - cut] if cut else out
 
 
 def aligned_baddbmm(bias: Tensor, x: Tensor, weight: Tensor) -> Tensor:
@@ -72,25 +88,14 @@ def aligned_baddbmm(bias: Tensor, x: Tensor, weight: Tensor) -> Tensor:
     `ALIGN`: the padded rows and columns add exact zeros, so the values are the unpadded ones, while every
     GEMM of the forward and backward (x·W, xᵀ·g, g·Wᵀ) has aligned leading dimensions. The gradients flow
     back to the unpadded tensors through the pads."""
-    pad_in, pad_out = _misalignment(weight.shape[-2], weight.shape[-1])
-    if pad_in:
-        x, weight = F.pad(x, (0, pad_in)), F.pad(weight, (0, 0, 0, pad_in))
-    if pad_out:
-        weight, bias = F.pad(weight, (0, pad_out)), F.pad(bias, (0, pad_out))
-    out = torch.baddbmm(bias, x, weight)
-    return out[..., : out.shape[-1] - pad_out] if pad_out else out
+    x, weight, bias, cut = _padded(x, weight, bias, in_axis=-2, out_axis=-1)
+    return _uncut(torch.baddbmm(bias, x, weight), cut)
 
 
 def aligned_linear(x: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
     """`F.linear` with the same padding as `aligned_baddbmm` (`weight` is (out, in))."""
-    pad_in, pad_out = _misalignment(weight.shape[1], weight.shape[0])
-    if pad_in:
-        x, weight = F.pad(x, (0, pad_in)), F.pad(weight, (0, pad_in))
-    if pad_out:
-        weight = F.pad(weight, (0, 0, 0, pad_out))
-        bias = None if bias is None else F.pad(bias, (0, pad_out))
-    out = F.linear(x, weight, bias)
-    return out[..., : out.shape[-1] - pad_out] if pad_out else out
+    x, weight, bias, cut = _padded(x, weight, bias, in_axis=-1, out_axis=-2)
+    return _uncut(F.linear(x, weight, bias), cut)
 
 
 class AlignedLinear(nn.Linear):
